@@ -1,0 +1,162 @@
+"""Argument checking, device resolution and launch helpers shared by the host API.
+
+Numpy goes in and out; Warp arrays are accepted as they are (no copy when already on
+the launch device). Every check raises :class:`InvalidArgumentError` naming the argument.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Sequence
+
+import numpy as np
+import warp as wp
+
+from .errors import DeviceError, InvalidArgumentError
+
+__all__ = [
+    "resolve_device",
+    "check_array",
+    "check_directions",
+    "to_warp",
+    "to_numpy",
+    "cpu_thread_count",
+    "launch_split",
+]
+
+_initialised = False
+
+
+def _init() -> None:
+    global _initialised
+    if not _initialised:
+        # Warp's banner and per-module compile lines are noise in a library; its warnings are not.
+        if os.environ.get("SHPROBE_WARP_VERBOSE") is None:
+            wp.config.log_level = wp.LOG_WARNING
+        wp.init()
+        _initialised = True
+
+
+def resolve_device(device: Any = None) -> wp.context.Device:
+    """A Warp device from ``None`` (CPU), a name (``"cpu"``, ``"cuda"``, ``"cuda:1"``) or a device."""
+    _init()
+    if device is None:
+        device = "cpu"
+    try:
+        return wp.get_device(device)
+    except Exception as exc:  # Warp raises RuntimeError/ValueError for unknown devices
+        raise DeviceError(f"device {device!r} is not available here ({exc})") from None
+
+
+def is_warp_array(x: Any) -> bool:
+    return isinstance(x, wp.array)
+
+
+def check_array(
+    name: str,
+    x: Any,
+    *,
+    ndim: int | None = None,
+    shape: Sequence[int | None] | None = None,
+    dtype=np.float64,
+    finite: bool = True,
+) -> np.ndarray:
+    """``x`` as a numpy array of ``dtype``, checked for shape and finiteness.
+
+    ``shape`` entries that are ``None`` match any size. Warp arrays are copied to the host.
+    """
+    if is_warp_array(x):
+        x = x.numpy()
+    try:
+        a = np.asarray(x)
+    except Exception as exc:
+        raise InvalidArgumentError(name, f"not array-like ({exc})") from None
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
+        raise InvalidArgumentError(name, f"must be numeric, got dtype {a.dtype}")
+    if shape is not None:
+        ndim = len(shape)
+    if ndim is not None and a.ndim != ndim:
+        want = "[" + ", ".join("N" if s is None else str(s) for s in shape) + "]" if shape else f"{ndim}-D"
+        raise InvalidArgumentError(name, f"must have shape {want}, got {list(a.shape)}")
+    if shape is not None:
+        for axis, (got, want) in enumerate(zip(a.shape, shape)):
+            if want is not None and got != want:
+                raise InvalidArgumentError(
+                    name, f"axis {axis} must have size {want}, got shape {list(a.shape)}"
+                )
+    a = a.astype(dtype, copy=False)
+    if finite and np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+        bad = int(np.count_nonzero(~np.isfinite(a)))
+        raise InvalidArgumentError(name, f"holds {bad} NaN or infinite value(s)")
+    return a
+
+
+def check_directions(name: str, x: Any, *, normalize: bool = True, dtype=np.float64) -> np.ndarray:
+    """``[N, 3]`` directions, finite and non-zero; unit length if ``normalize``."""
+    d = check_array(name, x, shape=(None, 3), dtype=np.float64)
+    n = np.linalg.norm(d, axis=1)
+    if np.any(n < 1e-12):
+        raise InvalidArgumentError(name, f"holds {int(np.count_nonzero(n < 1e-12))} zero-length vector(s)")
+    if normalize:
+        d = d / n[:, None]
+    return d.astype(dtype, copy=False)
+
+
+def to_warp(x: Any, dtype, device: wp.context.Device) -> wp.array:
+    """A Warp array of ``dtype`` on ``device``; a matching Warp array passes through uncopied."""
+    if is_warp_array(x):
+        if x.device == device and x.dtype == dtype:
+            return x
+        x = x.numpy()
+    return wp.array(np.ascontiguousarray(x), dtype=dtype, device=device)
+
+
+def to_numpy(x: Any) -> np.ndarray:
+    return x.numpy() if is_warp_array(x) else np.asarray(x)
+
+
+def cpu_thread_count(threads: int | None = None) -> int:
+    """Threads for CPU launches: ``threads``, else ``$SHPROBE_THREADS``, else every core."""
+    if threads is None:
+        env = os.environ.get("SHPROBE_THREADS")
+        threads = int(env) if env else (os.cpu_count() or 1)
+    if threads < 1:
+        raise InvalidArgumentError("threads", f"must be at least 1, got {threads}")
+    return int(threads)
+
+
+def launch_split(
+    kernel,
+    dim: int,
+    inputs: Sequence[Any],
+    outputs: Sequence[Any] = (),
+    *,
+    device: wp.context.Device,
+    threads: int | None = None,
+    min_chunk: int = 1024,
+) -> None:
+    """Launch a 1-D ``kernel`` over ``dim`` threads, split across CPU cores.
+
+    The kernel's first argument must be ``base: int`` and its thread index
+    ``base + wp.tid()``, so every split computes exactly the same values for each index
+    as a single launch. A Warp CPU launch runs on one thread and releases the GIL, so a
+    thread pool of launches uses every core. On CUDA it is one launch.
+    """
+    if dim <= 0:
+        return
+    n_threads = 1 if device.is_cuda else cpu_thread_count(threads)
+    n_chunks = max(1, min(n_threads, dim // max(1, min_chunk)))
+    if n_chunks == 1:
+        wp.launch(kernel, dim=dim, inputs=[0, *inputs], outputs=list(outputs), device=device)
+        return
+    # Compile before fanning out, so the threads never race on the module build.
+    wp.load_module(kernel.module, device=device)
+    bounds = np.linspace(0, dim, n_chunks + 1).astype(np.int64)
+
+    def run(k: int) -> None:
+        lo, hi = int(bounds[k]), int(bounds[k + 1])
+        wp.launch(kernel, dim=hi - lo, inputs=[lo, *inputs], outputs=list(outputs), device=device)
+
+    with ThreadPoolExecutor(max_workers=n_chunks) as pool:
+        list(pool.map(run, range(n_chunks)))

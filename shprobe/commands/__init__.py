@@ -1,0 +1,1 @@
+"""Subcommands of the ``shprobe`` CLI, one module each (see :mod:`shprobe.cli`)."""

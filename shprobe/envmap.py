@@ -1,0 +1,87 @@
+"""Environment maps as lat-long images: loading and the built-in procedural sky.
+
+The mapping between texels and directions is the one in :mod:`shprobe.conventions`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import conventions as cv
+from .imageio import read_exr
+
+__all__ = ["ProceduralSky", "procedural_sky", "load_latlong"]
+
+
+@dataclass(frozen=True)
+class ProceduralSky:
+    """A simple analytic sky: a zenith-to-horizon gradient, a uniform ground and a sun disc."""
+
+    zenith: tuple[float, float, float] = (0.25, 0.45, 0.95)
+    """Sky radiance straight up, linear RGB, W/(sr m^2)."""
+    horizon: tuple[float, float, float] = (0.9, 0.95, 1.0)
+    """Sky radiance at the horizon, linear RGB, W/(sr m^2)."""
+    ground: tuple[float, float, float] = (0.18, 0.16, 0.14)
+    """Radiance of the lower hemisphere, linear RGB, W/(sr m^2)."""
+    sun_direction: tuple[float, float, float] = (0.4, 0.7, -0.6)
+    """Direction towards the sun (normalised on use), world frame."""
+    sun_irradiance: tuple[float, float, float] = (20.0, 18.0, 15.0)
+    """Irradiance of the sun disc on a surface facing it, linear RGB, W/m^2."""
+    sun_angular_diameter: float = np.deg2rad(3.0)
+    """Full angular diameter of the sun disc, radians (wider than the real 0.53 deg so a
+    small map resolves it)."""
+
+    def radiance(self, dirs: np.ndarray) -> np.ndarray:
+        """Radiance ``[..., 3]`` seen along unit directions ``[..., 3]`` (sky and ground, no sun)."""
+        d = np.asarray(dirs, dtype=np.float64)
+        y = d[..., 1:2]
+        t = np.sqrt(np.clip(y, 0.0, 1.0))
+        sky = (1.0 - t) * np.asarray(self.horizon) + t * np.asarray(self.zenith)
+        return np.where(y >= 0.0, sky, np.asarray(self.ground))
+
+    def sun_radiance(self) -> np.ndarray:
+        """Radiance of the sun disc ``[3]``: irradiance over the disc's solid angle."""
+        half = 0.5 * self.sun_angular_diameter
+        # a uniform disc of half-angle a facing the surface gives E = L pi sin^2(a)
+        return np.asarray(self.sun_irradiance) / (np.pi * np.sin(half) ** 2)
+
+    def to_latlong(self, height: int = 128, width: int = 256, *, supersample: int = 4) -> np.ndarray:
+        """Render the sky as an ``[height, width, 3]`` float32 lat-long image.
+
+        Each texel averages ``supersample**2`` sub-texel directions, so the sun disc's
+        partial coverage of its texels is resolved.
+        """
+        s = int(supersample)
+        offs = (np.arange(s) + 0.5) / s
+        u = (np.arange(width)[:, None] + offs[None, :]).reshape(-1) / width
+        v = (np.arange(height)[:, None] + offs[None, :]).reshape(-1) / height
+        # integrate over each texel in solid angle: weight sub-samples by sin(theta)
+        uu, vv = np.meshgrid(u, v)
+        d = cv.latlong_to_direction(uu, vv)
+        rad = self.radiance(d)
+        sun = np.asarray(self.sun_direction, dtype=np.float64)
+        sun = sun / np.linalg.norm(sun)
+        in_sun = (d @ sun) >= np.cos(0.5 * self.sun_angular_diameter)
+        rad = np.where(in_sun[..., None], self.sun_radiance(), rad)
+        w = np.sin(np.pi * vv)[..., None]
+        num = (rad * w).reshape(height, s, width, s, 3).sum(axis=(1, 3))
+        den = w.reshape(height, s, width, s, 1).sum(axis=(1, 3))
+        return (num / den).astype(np.float32)
+
+
+def procedural_sky(height: int = 128, width: int = 256, **kwargs) -> np.ndarray:
+    """The built-in default sky as a lat-long image ``[height, width, 3]``.
+
+    Keyword arguments override :class:`ProceduralSky` fields.
+    """
+    return ProceduralSky(**kwargs).to_latlong(height, width)
+
+
+def load_latlong(source: str | os.PathLike | None) -> tuple[np.ndarray, str]:
+    """A lat-long image and its name: an EXR path, or ``None`` for the procedural sky."""
+    if source is None:
+        return procedural_sky(), "procedural sky"
+    return read_exr(source), os.fspath(source)

@@ -1,0 +1,140 @@
+"""Reading and writing images: HDR lat-long maps and renders as OpenEXR, previews as PNG.
+
+EXR goes through the OpenEXR Python bindings (any compression OpenEXR reads, half or
+float channels, RGB or RGBA); PNG through Pillow. Images are ``[H, W, C]`` float32,
+row 0 at the top (see :mod:`shprobe.conventions` for the lat-long mapping).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ._io import atomic_path
+from .errors import ImageError, InvalidArgumentError
+
+__all__ = ["read_exr", "write_exr", "write_png", "tonemap", "NEGATIVE_TOLERANCE"]
+
+#: Negative texels down to ``-NEGATIVE_TOLERANCE * mean(image)`` are treated as lossy-codec
+#: ringing and clamped to zero by :func:`read_exr`; anything more negative is an error.
+NEGATIVE_TOLERANCE = 0.05
+
+
+def read_exr(path: str | os.PathLike, *, allow_negative: bool = False) -> np.ndarray:
+    """Read an EXR image as ``[H, W, 3]`` float32 linear RGB (alpha is dropped).
+
+    A single luminance channel (``Y``) is broadcast to RGB. Raises :class:`ImageError`
+    for a missing file, a file that is not an EXR, missing colour channels, or NaN,
+    infinite or (unless ``allow_negative``) clearly negative texels; the slightly negative
+    texels that lossy codecs produce are clamped to zero (see :data:`NEGATIVE_TOLERANCE`).
+    """
+    import OpenEXR
+
+    p = Path(path)
+    if not p.exists():
+        raise ImageError(p, "no such file")
+    if not p.is_file():
+        raise ImageError(p, "not a regular file")
+    try:
+        is_exr = OpenEXR.isOpenExrFile(str(p))
+    except Exception:
+        is_exr = False
+    if not is_exr:
+        raise ImageError(p, "not an OpenEXR file")
+    try:
+        with OpenEXR.File(str(p), separate_channels=True) as f:
+            channels = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
+    except Exception as exc:
+        raise ImageError(p, f"cannot read EXR ({exc})") from None
+
+    # Channel names may carry a layer prefix ("diffuse.R"); take the unprefixed ones first.
+    def find(c: str):
+        if c in channels:
+            return channels[c]
+        for name, px in channels.items():
+            if name.rsplit(".", 1)[-1] == c:
+                return px
+        return None
+
+    rgb = [find(c) for c in "RGB"]
+    if any(c is None for c in rgb):
+        y = find("Y")
+        if y is None:
+            raise ImageError(p, f"no R, G, B or Y channels (has {sorted(channels)})")
+        rgb = [y, y, y]
+    img = np.stack([np.asarray(c, dtype=np.float32) for c in rgb], axis=-1)
+    if img.ndim != 3 or img.shape[0] == 0 or img.shape[1] == 0:
+        raise ImageError(p, f"unexpected image shape {img.shape}")
+    bad = ~np.isfinite(img)
+    if bad.any():
+        j, i, _ = np.argwhere(bad)[0]
+        raise ImageError(p, f"{int(bad.any(axis=-1).sum())} texel(s) are NaN or infinite (first at row {j}, column {i})")
+    if not allow_negative and (img < 0).any():
+        # Lossy EXR codecs (DWA, B44) ring slightly below zero near sharp edges; such
+        # texels are clamped. A negative texel beyond that tolerance is corrupt data.
+        tolerance = NEGATIVE_TOLERANCE * max(float(img.mean()), 1e-12)
+        neg = img < -tolerance
+        if neg.any():
+            j, i, _ = np.argwhere(neg)[0]
+            raise ImageError(
+                p,
+                f"{int(neg.any(axis=-1).sum())} texel(s) are negative beyond codec ringing "
+                f"(first at row {j}, column {i}: {img[j, i].tolist()})",
+            )
+        np.maximum(img, 0.0, out=img)
+    return np.ascontiguousarray(img)
+
+
+def write_exr(path: str | os.PathLike, image, *, half: bool = False) -> Path:
+    """Write ``[H, W, 3]`` (or ``[H, W, 4]``) linear image to an EXR file, atomically.
+
+    ``half`` stores 16-bit floats. ZIP compression, lossless.
+    """
+    import OpenEXR
+
+    img = np.asarray(image, dtype=np.float32)
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        raise InvalidArgumentError("image", f"must have shape [H, W, 3|4], got {list(img.shape)}")
+    if half:
+        img = img.astype(np.float16)
+    names = "RGBA"[: img.shape[2]]
+    channels = {c: np.ascontiguousarray(img[..., k]) for k, c in enumerate(names)}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    target = Path(path)
+    with atomic_path(target, suffix=".exr") as tmp:
+        with OpenEXR.File(header, channels) as f:
+            f.write(str(tmp))
+    return target
+
+
+def tonemap(image, *, exposure: float = 0.0, operator: str = "aces") -> np.ndarray:
+    """Tone-map linear RGB to display sRGB in [0, 1].
+
+    ``exposure`` in stops; ``operator`` one of ``"clamp"``, ``"reinhard"``, ``"aces"``
+    (Narkowicz's fit of the ACES filmic curve). The sRGB transfer function is applied last.
+    """
+    x = np.asarray(image, dtype=np.float64)[..., :3] * (2.0 ** float(exposure))
+    if operator == "clamp":
+        y = x
+    elif operator == "reinhard":
+        y = x / (1.0 + x)
+    elif operator == "aces":
+        y = (x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14)
+    else:
+        raise InvalidArgumentError("operator", f"must be clamp, reinhard or aces, got {operator!r}")
+    y = np.clip(y, 0.0, 1.0)
+    return np.where(y <= 0.0031308, 12.92 * y, 1.055 * np.power(y, 1.0 / 2.4) - 0.055)
+
+
+def write_png(path: str | os.PathLike, image, *, exposure: float = 0.0, operator: str = "aces") -> Path:
+    """Write a tone-mapped 8-bit PNG of a linear ``[H, W, 3]`` image, atomically."""
+    from PIL import Image
+
+    srgb = tonemap(image, exposure=exposure, operator=operator)
+    data = np.round(srgb * 255.0).astype(np.uint8)
+    target = Path(path)
+    with atomic_path(target, suffix=".png") as tmp:
+        Image.fromarray(data, mode="RGB").save(tmp, format="PNG")
+    return target

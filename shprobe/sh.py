@@ -1,0 +1,1 @@
+"""Spherical harmonics (placeholder until the SH core lands)."""
