@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Material", "EnvironmentLight", "Sun", "Scene"]
+__all__ = ["Material", "EnvironmentLight", "Sun", "EmissiveTriangles", "Scene"]
 
 
 @dataclass
@@ -90,6 +90,32 @@ class Sun:
 
 
 @dataclass
+class EmissiveTriangles:
+    """The light list of emissive triangles, sampled in proportion to power (area x luminance)."""
+
+    triangles: np.ndarray
+    """``[emitter_count]`` int32 triangle indices into the scene."""
+    radiance: np.ndarray
+    """``[emitter_count, 3]`` float64 emitted radiance of each."""
+    area: np.ndarray
+    """``[emitter_count]`` float64 area, m^2."""
+    cdf: np.ndarray
+    """``[emitter_count]`` float64 cumulative selection probability (last entry 1)."""
+
+    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Points on emitters from uniforms ``[N, 3]``.
+
+        Returns ``(points [N, 3], normals [N, 3], triangle [N] (scene triangle index),
+        pdf_area [N])`` with ``pdf_area`` per square metre of the whole light list.
+        """
+        raise NotImplementedError
+
+    def pdf_area(self, triangles: np.ndarray) -> np.ndarray:
+        """Area pdf ``[N]`` of :meth:`sample` at points on the given scene triangles (0 for non-emitters)."""
+        raise NotImplementedError
+
+
+@dataclass
 class Scene:
     """Triangles with materials, and the lights."""
 
@@ -108,6 +134,11 @@ class Scene:
     @property
     def triangle_count(self) -> int:
         return int(self.indices.shape[0])
+
+    @property
+    def emitters(self) -> EmissiveTriangles:
+        """The emissive triangles as a power-sampled light list (empty when none)."""
+        raise NotImplementedError
 
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
