@@ -1,0 +1,70 @@
+"""``shprobe reference``: ground-truth irradiance at points from the Embree path tracer.
+
+Reads ``[N, 3]`` points and normals from ``.npy`` files and writes an ``.npz`` with
+``mean [N, 3]`` and ``stderr [N, 3]`` (W/m^2), plus ``spp`` and ``seed``, atomically.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._io import atomic_path
+from ..errors import ShprobeFileError
+
+
+def add_transport_options(parser) -> None:
+    """Options every reference estimate takes (shared with ``shprobe render --reference``)."""
+    from ..reference import DEFAULT_MAX_DEPTH, Strategy
+
+    parser.add_argument("--spp", type=int, required=True, help="independent samples (paths) per point or pixel")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--max-depth", type=int, default=DEFAULT_MAX_DEPTH,
+                        help=f"most rays per path, 1 = direct light only (default {DEFAULT_MAX_DEPTH})")
+    parser.add_argument("--strategy", choices=[s.value for s in Strategy], default="mis",
+                        help="direct-light sampling: mis (default), light or bsdf")
+    parser.add_argument("--threads", type=int, default=None, help="worker threads (default: every core)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def transport_kwargs(args) -> dict:
+    return dict(spp=args.spp, seed=args.seed, max_depth=args.max_depth, strategy=args.strategy,
+                threads=args.threads, progress=False if args.no_progress else None)
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "reference", help="ground-truth irradiance at points (Embree path tracer)",
+        description="Irradiance at points facing normals, with standard errors, from the Embree "
+        "reference path tracer; writes an .npz with mean and stderr [N, 3].",
+    )
+    parser.add_argument("scene", metavar="SCENE", help="a built-in scene name (see `shprobe scene list`) or a path")
+    parser.add_argument("--points", required=True, metavar="P.npy", help="[N, 3] query points, metres")
+    parser.add_argument("--normals", required=True, metavar="N.npy", help="[N, 3] normals (need not be unit)")
+    parser.add_argument("-o", "--output", required=True, metavar="E.npz", help="output .npz (mean, stderr, spp, seed)")
+    add_transport_options(parser)
+    parser.set_defaults(func=_run)
+
+
+def load_npy(path: str) -> np.ndarray:
+    try:
+        return np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise ShprobeFileError(path, "no such file") from None
+    except (OSError, ValueError) as exc:
+        raise ShprobeFileError(path, f"not a readable .npy array ({exc})") from None
+
+
+def _run(args) -> int:
+    from .. import reference
+    from ..scenes import resolve
+
+    scene = resolve(args.scene)
+    points = load_npy(args.points)
+    normals = load_npy(args.normals)
+    est = reference.irradiance(scene, points, normals, **transport_kwargs(args))
+    with atomic_path(args.output, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, mean=est.mean, stderr=est.stderr, spp=est.spp, seed=args.seed)
+    rel = float(np.max(est.stderr / np.maximum(est.mean, 1e-30))) if est.spp > 1 else float("nan")
+    print(f"{args.output}: irradiance at {est.mean.shape[0]} points, {est.spp} spp, max relative stderr {rel:.3g}")
+    return 0

@@ -1,0 +1,62 @@
+"""``shprobe render``: images of a scene through a pinhole camera.
+
+``--reference`` renders with the Embree path tracer (the ground truth). The mode is an
+exclusive group so other renderers (probe-volume shading) join it as further modes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InvalidArgumentError
+from .reference import add_transport_options, transport_kwargs
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "render", help="render an image through a pinhole camera",
+        description="Render SCENE through a pinhole camera to a linear EXR (and optionally a tone-mapped PNG).",
+    )
+    parser.add_argument("scene", metavar="SCENE", help="a built-in scene name (see `shprobe scene list`) or a path")
+    mode = parser.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--reference", action="store_true", help="the Embree reference path tracer (ground truth)")
+    parser.add_argument("--camera", type=float, nargs=7, required=True,
+                        metavar=("EYE_X", "EYE_Y", "EYE_Z", "TARGET_X", "TARGET_Y", "TARGET_Z", "FOV"),
+                        help="eye and target positions (metres) and vertical field of view (degrees)")
+    parser.add_argument("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), metavar=("X", "Y", "Z"),
+                        help="camera up direction (default 0 1 0)")
+    parser.add_argument("--size", type=int, nargs=2, required=True, metavar=("W", "H"), help="image size, pixels")
+    parser.add_argument("-o", "--output", required=True, metavar="IMAGE.exr", help="linear RGB EXR")
+    parser.add_argument("--png", metavar="IMAGE.png", help="also write a tone-mapped PNG preview")
+    parser.add_argument("--exposure", type=float, default=0.0, help="PNG exposure, stops (default 0)")
+    parser.add_argument("--stderr", metavar="STDERR.exr", help="also write the per-pixel standard error as an EXR")
+    add_transport_options(parser)
+    parser.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from .. import reference
+    from ..camera import Camera
+    from ..imageio import write_exr, write_png
+    from ..scenes import resolve
+
+    if args.png:
+        try:  # fail before a long render, not after it
+            import PIL  # noqa: F401
+        except ImportError:
+            raise InvalidArgumentError("--png", "PNG output needs Pillow, which is not installed") from None
+    scene = resolve(args.scene)
+    c = args.camera
+    camera = Camera(eye=tuple(c[0:3]), target=tuple(c[3:6]), up=tuple(args.up), fov_y=c[6],
+                    width=args.size[0], height=args.size[1])
+    if args.reference:
+        est = reference.render(scene, camera, **transport_kwargs(args))
+    image = est.mean.astype(np.float32)
+    write_exr(args.output, image)
+    if args.stderr:
+        write_exr(args.stderr, est.stderr.astype(np.float32))
+    if args.png:
+        write_png(args.png, image, exposure=args.exposure)
+    print(f"{args.output}: {camera.width}x{camera.height}, {est.spp} spp, "
+          f"mean radiance {np.round(est.mean.reshape(-1, 3).mean(axis=0), 4).tolist()}")
+    return 0

@@ -1,0 +1,372 @@
+"""The Embree reference path tracer against closed forms, with z-scores from its own standard errors."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+from scipy import special
+
+from shprobe import InvalidArgumentError, reference
+from shprobe.scene import EnvironmentLight, Material, Scene, Sun
+
+#: |z| bound per compared number: with a few hundred comparisons per test, 4.5 sigma keeps the
+#: family-wise false-alarm rate of an exact estimator below 0.2% (Bonferroni).
+Z = 4.5
+
+
+def assert_z(estimate: reference.Estimate, expected, bound: float = Z):
+    """Every element within ``bound`` standard errors; zero-variance elements (exact estimators) to rounding."""
+    expected = np.broadcast_to(np.asarray(expected, dtype=np.float64), estimate.mean.shape)
+    assert np.all(np.isfinite(estimate.stderr))
+    rounding = 1e-12 * max(1.0, float(np.abs(expected).max()))
+    z = np.abs(estimate.mean - expected) / (estimate.stderr + rounding)
+    assert z.max() < bound, f"max |z| = {z.max():.2f}: mean {estimate.mean.ravel()[:6]} expected {expected.ravel()[:6]}"
+    assert np.mean(estimate.stderr > rounding) > 0.5, "mostly zero standard errors: not a statistical test"
+
+
+def assert_same(a: reference.Estimate, b: reference.Estimate, bound: float = Z):
+    z = np.abs(a.mean - b.mean) / np.sqrt(a.stderr**2 + b.stderr**2)
+    assert z.max() < bound, f"max |z| = {z.max():.2f}"
+
+
+def builtin(name: str):
+    """A built-in scene of shprobe.scenes, or None where that module or scene does not exist."""
+    try:
+        scenes = importlib.import_module("shprobe.scenes")
+        return scenes.load(name)
+    except (ImportError, AttributeError, KeyError):
+        return None
+
+
+def make_scene(parts, materials, **lights) -> Scene:
+    """A Scene of quads ``parts = [(corners [4, 3], material index), ...]``."""
+    pos, idx, mids = [], [], []
+    for corners, m in parts:
+        base = 4 * len(pos)
+        pos.append(np.asarray(corners, dtype=np.float64))
+        idx.append(np.array([[0, 1, 2], [0, 2, 3]]) + base)
+        mids += [m, m]
+    return Scene(np.concatenate(pos), np.concatenate(idx), np.array(mids), materials, **lights)
+
+
+def empty_scene(**lights) -> Scene:
+    """A Scene without triangles (Scene itself insists on one, so drop it after construction)."""
+    s = Scene(np.eye(3), np.array([[0, 1, 2]]), np.array([0]), [Material()], **lights)
+    s.indices = s.indices[:0]
+    s.material_ids = s.material_ids[:0]
+    assert s.triangle_count == 0
+    return s
+
+
+def constant_sky(radiance, h=8, w=16) -> EnvironmentLight:
+    return EnvironmentLight(image=np.broadcast_to(np.asarray(radiance, np.float32), (h, w, 3)).copy())
+
+
+def unit_rows(rng, n):
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def polygon_irradiance(radiance, x, n, vertices) -> np.ndarray:
+    """Lambert's formula: irradiance at ``x`` facing ``n`` from a uniform polygon wholly above the horizon.
+
+    ``E = L / 2 |sum_i theta_i (n . gamma_i)|``, ``theta_i`` the angle subtended by edge i and
+    ``gamma_i`` the unit normal of the plane through ``x`` and that edge (float64).
+    """
+    r = np.asarray(vertices, np.float64) - x
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    total = 0.0
+    for i in range(len(r)):
+        a, b = r[i], r[(i + 1) % len(r)]
+        g = np.cross(a, b)
+        total += np.arccos(np.clip(a @ b, -1.0, 1.0)) * (n @ (g / np.linalg.norm(g)))
+    return np.asarray(radiance, np.float64) * 0.5 * abs(total)
+
+
+# ---------------------------------------------------------------------------------------
+
+
+def closed_box(albedo, emission) -> Scene:
+    s = 1.0
+    c = np.array([[x, y, z] for x in (-s, s) for y in (-s, s) for z in (-s, s)], dtype=np.float64)
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    parts = [(c[list(f)], 0) for f in faces]
+    return make_scene(parts, [Material(base_color=albedo, emission=emission)])
+
+
+def test_furnace_radiance(rng):
+    scene = builtin("furnace")
+    if scene is None:
+        scene = closed_box((0.5, 0.6, 0.7), (1.0, 2.0, 0.5))
+    albedo = scene.materials[scene.material_ids[0]].diffuse_albedo
+    emission = np.asarray(scene.materials[scene.material_ids[0]].emission)
+    assert all(np.allclose(scene.materials[m].diffuse_albedo, albedo) for m in np.unique(scene.material_ids))
+    lo, hi = scene.bounds
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    origins = centre + rng.uniform(-0.8, 0.8, (12, 3)) * half
+    est = reference.radiance(scene, origins, unit_rows(rng, 12), spp=256, seed=3)
+    assert_z(est, emission / (1.0 - albedo))
+    # Irradiance in the furnace is pi times that, for any normal.
+    est = reference.irradiance(scene, origins[:6], unit_rows(rng, 6), spp=256, seed=4)
+    assert_z(est, np.pi * emission / (1.0 - albedo))
+
+
+def test_no_geometry_constant_sky(rng):
+    sky = np.array([0.5, 1.0, 2.0])
+    scene = empty_scene(environment=constant_sky(sky))
+    points = rng.normal(size=(10, 3))
+    normals = unit_rows(rng, 10)
+    for strategy in ("mis", "light", "bsdf"):
+        est = reference.irradiance(scene, points, normals, spp=128, seed=1, strategy=strategy)
+        if strategy == "bsdf":  # every cosine-weighted sample gives exactly pi L
+            np.testing.assert_allclose(est.mean, np.pi * np.broadcast_to(sky, (10, 3)), rtol=1e-12)
+            np.testing.assert_allclose(est.stderr, 0.0, atol=1e-12)
+        else:
+            assert_z(est, np.pi * sky)
+    rad = reference.radiance(scene, points, normals, spp=4)
+    np.testing.assert_allclose(rad.mean, np.broadcast_to(sky, (10, 3)), rtol=1e-6)
+
+
+def light_quad_scene(emission=(2.0, 3.0, 4.0)) -> tuple[Scene, np.ndarray]:
+    corners = np.array([[-0.5, 1.0, -0.5], [0.5, 1.0, -0.5], [0.5, 1.0, 0.5], [-0.5, 1.0, 0.5]])
+    scene = make_scene([(corners, 0)], [Material(base_color=(0.0, 0.0, 0.0), emission=emission)])
+    return scene, corners
+
+
+def test_emissive_quad_matches_polygon_formula(rng):
+    scene, corners = light_quad_scene()
+    points = np.array([[0.0, 0.0, 0.0], [0.3, 0.2, -0.4], [-1.0, 0.5, 0.8], [0.1, 0.9, 0.1], [0.2, 1.6, -0.1]])
+    normals = np.array([[0, 1, 0], [0.2, 1, 0.1], [0.6, 1, -0.3], [0, 1, 0], [0.1, -1, 0]], dtype=np.float64)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    for x, n in zip(points, normals):  # Lambert's formula needs the whole quad above the horizon
+        assert np.all((corners - x) @ n > 0)
+    expected = np.array([polygon_irradiance(scene.materials[0].emission, x, n, corners) for x, n in zip(points, normals)])
+    est = reference.irradiance(scene, points, normals, spp=2048, seed=7)
+    assert_z(est, expected)
+    assert np.all(est.stderr < 0.02 * expected)  # the estimate is tight enough to mean something
+
+
+def test_standard_error_is_calibrated():
+    """Across independent seeds, (mean - exact) / stderr has unit variance: the error bars are honest."""
+    from scipy import stats
+
+    scene, corners = light_quad_scene()
+    x = np.array([[0.2, 0.3, -0.1], [-0.6, 0.0, 0.4]])
+    n = np.array([[0.0, 1.0, 0.0], [0.3, 1.0, 0.0]])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    exact = np.array([polygon_irradiance(scene.materials[0].emission, xi, ni, corners) for xi, ni in zip(x, n)])
+    z = np.array([reference.irradiance(scene, x, n, spp=256, seed=s).zscore(exact)[:, 1] for s in range(60)])
+    chi2 = float((z**2).sum())
+    df = z.size
+    assert stats.chi2.sf(chi2, df) > 1e-3 and stats.chi2.cdf(chi2, df) > 1e-3, f"sum z^2 = {chi2:.1f} for {df} samples"
+
+
+def test_sun_with_occluder():
+    sun = Sun(direction=(0.3, 1.0, 0.2), irradiance=(3.0, 2.0, 1.0))
+    d = np.asarray(sun.direction)
+    # A black occluder over x < 0 at height 1: points at x = -1 are in its shadow, x = +1 are lit.
+    occluder = np.array([[-3.0, 1.0, -3.0], [0.0, 1.0, -3.0], [0.0, 1.0, 3.0], [-3.0, 1.0, 3.0]])
+    scene = make_scene([(occluder, 0)], [Material(base_color=(0.0, 0.0, 0.0))], sun=sun)
+    normals = np.array([[0, 1, 0], [0.5, 1, 0], [-0.4, 0.6, 0.3], [0.2, 0.1, 0.1]], dtype=np.float64)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    half = 0.5 * sun.angular_diameter
+    assert np.all(normals @ d > np.sin(half))  # the whole disc above every horizon
+    lit = np.array([[1.0, 0.0, 0.0]] * 4)
+    shade = np.array([[-1.0, 0.0, 0.0]] * 4)
+    est = reference.irradiance(scene, np.concatenate([lit, shade]), np.concatenate([normals, normals]), spp=64, seed=2)
+    # Exact cone value: a uniform disc of radiance L and half-angle a gives L pi sin^2(a) (n . d).
+    exact = np.outer(normals @ d, sun.radiance * np.pi * np.sin(half) ** 2)
+    np.testing.assert_allclose(exact, np.outer(normals @ d, sun.irradiance), rtol=1e-12)
+    assert_z(reference.Estimate(est.mean[:4], est.stderr[:4], est.spp), exact)
+    np.testing.assert_array_equal(est.mean[4:], 0.0)
+
+
+def mixed_scene() -> Scene:
+    """A diffuse floor under an emissive quad, a wide sun and an uneven sky."""
+    floor = np.array([[-3.0, 0.0, 3.0], [3.0, 0.0, 3.0], [3.0, 0.0, -3.0], [-3.0, 0.0, -3.0]])
+    light = np.array([[-0.4, 1.5, -0.4], [-0.4, 1.5, 0.4], [0.4, 1.5, 0.4], [0.4, 1.5, -0.4]])
+    wall = np.array([[1.0, 0.0, -1.0], [1.0, 0.0, 1.0], [1.0, 1.2, 1.0], [1.0, 1.2, -1.0]])
+    img = np.full((16, 32, 3), 0.2, np.float32)
+    img[2:5, 20:24] = (6.0, 5.0, 3.0)
+    img[:, :, 2] += np.linspace(0.0, 0.5, 16, dtype=np.float32)[:, None]
+    mats = [Material(base_color=(0.6, 0.5, 0.4)), Material(base_color=(0.3, 0.3, 0.3), emission=(5.0, 4.0, 3.0)),
+            Material(base_color=(0.2, 0.7, 0.3))]
+    sun = Sun(direction=(-0.5, 1.0, 0.3), irradiance=(1.0, 1.0, 0.8), angular_diameter=np.deg2rad(25.0))
+    return make_scene([(floor, 0), (light, 1), (wall, 2)], mats, environment=EnvironmentLight(image=img), sun=sun)
+
+
+def test_strategies_agree():
+    scene = mixed_scene()
+    points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.6], [0.99, 0.6, 0.0], [0.0, 0.8, 0.0]])
+    normals = np.array([[0, 1, 0], [0, 1, 0], [-1, 0, 0], [0.3, -1.0, 0.2]], dtype=np.float64)
+    est = {s: reference.irradiance(scene, points, normals, spp=8192, seed=11, strategy=s, max_depth=3)
+           for s in ("mis", "light", "bsdf")}
+    assert_same(est["mis"], est["light"])
+    assert_same(est["mis"], est["bsdf"])
+    assert_same(est["light"], est["bsdf"])
+    # MIS is never much worse than the better of the two.
+    assert np.all(est["mis"].stderr < 1.5 * np.minimum(est["light"].stderr, est["bsdf"].stderr))
+
+
+def test_glossy_strategies_agree_and_constant_sky():
+    scene = mixed_scene()
+    points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.6]])
+    normals = np.array([[0, 1, 0], [0, 1, 0]], dtype=np.float64)
+    view = np.array([[0.3, 1.0, 0.1], [-0.8, 0.4, 0.0]])
+    kw = dict(roughness=0.5, f0=(0.9, 0.6, 0.3), spp=8192, seed=5, max_depth=3)
+    est = {s: reference.glossy(scene, points, normals, view, strategy=s, **kw) for s in ("mis", "light", "bsdf")}
+    assert_same(est["mis"], est["light"])
+    assert_same(est["mis"], est["bsdf"])
+    # Under a constant sky the reflected radiance is L times the directional albedo (quadrature).
+    sky = np.array([1.0, 2.0, 0.5])
+    from shprobe import sampling as smp
+
+    theta = (np.arange(600) + 0.5) * (0.5 * np.pi / 600)
+    phi = (np.arange(300) + 0.5) * (2 * np.pi / 300)
+    tt, pp = np.meshgrid(theta, phi, indexing="ij")
+    wi = np.stack([np.sin(tt) * np.cos(pp), np.sin(tt) * np.sin(pp), np.cos(tt)], -1).reshape(-1, 3)
+    w = (np.sin(tt) * (0.5 * np.pi / 600) * (2 * np.pi / 300)).reshape(-1)
+    for rough, wo_angle in ((0.3, 0.4), (0.8, 1.2)):
+        wo = np.array([np.sin(wo_angle), 0.0, np.cos(wo_angle)])
+        f0 = np.array([0.04, 0.5, 1.0])
+        albedo = (smp.ggx_brdf_cos(np.broadcast_to(wo, wi.shape), wi, rough**2, f0) * w[:, None]).sum(0)
+        # The same configuration in the world frame, +y up, viewed from +x.
+        g = reference.glossy(empty_scene(environment=constant_sky(sky)), np.zeros((1, 3)), [[0.0, 1.0, 0.0]],
+                             [[np.sin(wo_angle), np.cos(wo_angle), 0.0]], roughness=rough, f0=f0, spp=4096, seed=9)
+        assert_z(g, sky * albedo)
+
+
+def test_probe_sh_constant_sky_and_quad():
+    sky = np.array([0.5, 1.0, 2.0])
+    est = reference.probe_sh(empty_scene(environment=constant_sky(sky)), np.zeros((2, 3)), order=4, spp=512, seed=1)
+    assert est.mean.shape == est.stderr.shape == (2, 25, 3)
+    expected = np.zeros((2, 25, 3))
+    expected[:, 0] = sky * 2.0 * np.sqrt(np.pi)  # integral of L Y00 = L 0.282095 4 pi
+    # Coefficients with zero variance (none here) would be exact; all others get a z-test.
+    assert_z(est, expected)
+    # The band-0 and band-1 coefficients of a quad light are its solid angle and vector irradiance.
+    scene, corners = light_quad_scene()
+    x = np.array([[0.1, 0.2, -0.1]])
+    est = reference.probe_sh(scene, x, order=1, spp=4096, seed=2)
+    le = np.asarray(scene.materials[0].emission)
+    # L_1m = sqrt(3/4pi) * (component of the vector irradiance / L) * L: the vector irradiance is
+    # Lambert's formula without the absolute value along each axis.
+    axes = {1: np.array([0, 1.0, 0]), 2: np.array([0, 0, 1.0]), 3: np.array([1.0, 0, 0])}
+    exp1 = np.zeros((1, 4, 3))
+    for k, ax in axes.items():
+        r = corners - x[0]
+        r /= np.linalg.norm(r, axis=1, keepdims=True)
+        phi = sum(np.arccos(r[i] @ r[(i + 1) % 4]) * np.cross(r[i], r[(i + 1) % 4]) / np.linalg.norm(np.cross(r[i], r[(i + 1) % 4]))
+                  for i in range(4)) * 0.5
+        phi = phi * np.sign(phi[1])  # the light is above: the vector irradiance points up
+        exp1[0, k] = np.sqrt(3.0 / (4.0 * np.pi)) * (phi @ ax) * le
+    # Solid angle of the quad (Van Oosterom & Strackee, per triangle).
+    def tri_solid_angle(a, b, c):
+        num = a @ np.cross(b, c)
+        den = 1 + a @ b + b @ c + c @ a
+        return 2.0 * np.arctan2(abs(num), den)
+
+    r = corners - x[0]
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    omega = tri_solid_angle(r[0], r[1], r[2]) + tri_solid_angle(r[0], r[2], r[3])
+    exp1[0, 0] = 0.5 / np.sqrt(np.pi) * omega * le
+    assert_z(reference.Estimate(est.mean[:, :4], est.stderr[:, :4], est.spp), exp1)
+
+
+def test_sh_basis_against_legendre_and_shprobe_sh(rng):
+    dirs = unit_rows(rng, 500)
+    ours = reference.sh_basis(dirs, 4)
+    theta = np.arccos(dirs[:, 2])
+    phi = np.arctan2(dirs[:, 1], dirs[:, 0])
+    for l in range(5):
+        for m in range(-l, l + 1):
+            am = abs(m)
+            k = np.sqrt((2 * l + 1) / (4 * np.pi) * special.factorial(l - am) / special.factorial(l + am))
+            p = (-1.0) ** am * special.lpmv(am, l, np.cos(theta))  # undo scipy's Condon-Shortley phase
+            if m == 0:
+                y = k * p
+            elif m > 0:
+                y = np.sqrt(2.0) * k * np.cos(am * phi) * p
+            else:
+                y = np.sqrt(2.0) * k * np.sin(am * phi) * p
+            np.testing.assert_allclose(ours[:, l * (l + 1) + m], y, atol=1e-12, err_msg=f"l={l} m={m}")
+    from shprobe import sh
+
+    np.testing.assert_allclose(sh.eval_basis_f64(dirs, 4), ours, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(sh.eval_basis(dirs.astype(np.float32), 4)), ours, atol=1e-5)
+
+
+def test_render_furnace_and_determinism():
+    from shprobe import Camera
+
+    scene = closed_box((0.5, 0.5, 0.5), (1.0, 1.0, 1.0))
+    cam = Camera(eye=(0.0, 0.0, 0.5), target=(0.0, 0.0, -1.0), fov_y=60.0, width=6, height=4)
+    img = reference.render(scene, cam, spp=64, seed=1)
+    assert img.mean.shape == img.stderr.shape == (4, 6, 3)
+    assert_z(img, 2.0)
+    a = reference.render(scene, cam, spp=64, seed=1, threads=1, chunk_size=100)
+    b = reference.render(scene, cam, spp=64, seed=1, threads=2, chunk_size=100)
+    c = reference.render(scene, cam, spp=64, seed=1, threads=2, chunk_size=37)
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.stderr, b.stderr)
+    np.testing.assert_allclose(a.mean, c.mean, rtol=1e-12)
+    np.testing.assert_allclose(a.mean, img.mean, rtol=1e-12)
+    np.testing.assert_allclose(a.stderr, c.stderr, rtol=1e-9)
+    d = reference.render(scene, cam, spp=64, seed=2)
+    assert not np.array_equal(d.mean, a.mean)
+
+
+def test_cornell_box_direct_plus_indirect():
+    scene = builtin("cornell_box")
+    if scene is None:
+        pytest.skip("shprobe.scenes.load('cornell_box') is not available")
+    em = scene.emitters
+    lights = em.corners  # [E, 3, 3]
+    lo, hi = scene.bounds
+    centre = lights.reshape(-1, 3).mean(axis=0)
+    up = np.array([[0.0, 1.0, 0.0]])
+    # The floor under the light: direct light only, then everything; the difference is indirect.
+    floor = np.array([[centre[0], lo[1], centre[2]]])
+    direct = reference.irradiance(scene, floor, up, spp=4096, seed=1, max_depth=1)
+    full = reference.irradiance(scene, floor, up, spp=4096, seed=2)
+    indirect = full.mean - direct.mean
+    assert np.all(indirect / np.sqrt(full.stderr**2 + direct.stderr**2) > 5.0)
+    assert np.all(indirect < full.mean)
+    # The tall block's top sees the whole light unoccluded: direct light is Lambert's formula there.
+    p = scene.positions.astype(np.float64)[scene.indices]
+    flat = np.ptp(p[:, :, 1], axis=1) == 0.0
+    heights = p[:, 0, 1]
+    tops = np.nonzero(flat & (heights > lo[1] + 1e-3) & (heights < hi[1] - 1e-3))[0]
+    top = tops[heights[tops] == heights[tops].max()]
+    x = p[top].reshape(-1, 3).mean(axis=0)
+    exact = sum(polygon_irradiance(em.radiance[k], x, up[0], lights[k]) for k in range(len(em)))
+    direct_top = reference.irradiance(scene, x[None], up, spp=8192, seed=3, max_depth=1)
+    assert_z(direct_top, exact)
+    assert np.all(direct_top.stderr < 0.01 * exact)
+
+
+@pytest.mark.parametrize(
+    "call,name",
+    [
+        (lambda s: reference.irradiance(s, np.zeros((2, 3)), [[0, 1, 0]] * 2, spp=0), "spp"),
+        (lambda s: reference.irradiance(s, np.zeros((2, 3)), [[0, 1, 0]] * 3, spp=4), "normals"),
+        (lambda s: reference.irradiance(s, [[0, np.nan, 0]], [[0, 1, 0]], spp=4), "points"),
+        (lambda s: reference.irradiance(s, np.zeros((1, 3)), [[0, 0, 0]], spp=4), "normals"),
+        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[np.inf, 0, 0]], spp=4), "dirs"),
+        (lambda s: reference.radiance(s, np.zeros((1, 2)), [[1, 0, 0]], spp=4), "origins"),
+        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, strategy="nee"), "strategy"),
+        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, max_depth=0), "max_depth"),
+        (lambda s: reference.glossy(s, np.zeros((1, 3)), [[0, 1, 0]], [[0, 1, 0]], roughness=0.0, f0=0.04 * np.ones(3), spp=4), "roughness"),
+        (lambda s: reference.glossy(s, np.zeros((1, 3)), [[0, 1, 0]], [[0, 1, 0]], roughness=0.5, f0=(0.1, 0.2), spp=4), "f0"),
+        (lambda s: reference.probe_sh(s, np.zeros((1, 3)), order=5, spp=4), "order"),
+        (lambda s: reference.render(s, "camera", spp=4), "camera"),
+        (lambda s: reference.radiance("scene", np.zeros((1, 3)), [[1, 0, 0]], spp=4), "scene"),
+    ],
+)
+def test_bad_input(call, name):
+    scene, _ = light_quad_scene()
+    with pytest.raises(InvalidArgumentError) as info:
+        call(scene)
+    assert info.value.argument == name
