@@ -214,6 +214,7 @@ class EnvironmentLight:
         cond[:, -1] = 1.0
         #: ``[H, W + 1]`` CDF over columns of each row.
         self.conditional_cdf = np.ascontiguousarray(cond)
+        self._stacked_cdf = (cond + 2.0 * np.arange(h)[:, None]).ravel()
         #: ``[H + 1]`` cos(theta) at the row edges, from +1 (top) to -1 (bottom).
         self.cos_edges = np.cos(np.pi * np.arange(h + 1) / h)
         self.cos_edges[0], self.cos_edges[-1] = 1.0, -1.0
@@ -255,11 +256,13 @@ class EnvironmentLight:
         u = _check_uniforms(u, 2)
         j, fv = _search(self.marginal_cdf, u[:, 0])
         w = self.width
-        i = np.zeros(len(u), dtype=np.int64)
-        fu = np.zeros(len(u))
-        for row in np.unique(j):
-            sel = np.nonzero(j == row)[0]
-            i[sel], fu[sel] = _search(self.conditional_cdf[row], u[sel, 1])
+        # One search over every row at once: row r's CDF, shifted by 2r, occupies [2r, 2r + 1].
+        k = np.searchsorted(self._stacked_cdf, u[:, 1] + 2.0 * j, side="right") - 1
+        i = np.clip(k - j * (w + 1), 0, w - 1)
+        lo, hi = self.conditional_cdf[j, i], self.conditional_cdf[j, i + 1]
+        width = hi - lo
+        fu = np.where(width > 0.0, (u[:, 1] - lo) / np.where(width > 0.0, width, 1.0), 0.0)
+        fu = np.clip(fu, 0.0, np.nextafter(1.0, 0.0))
         c0, c1 = self.cos_edges[j], self.cos_edges[j + 1]
         cos_t = c0 + fv * (c1 - c0)
         sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
