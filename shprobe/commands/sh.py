@@ -1,0 +1,202 @@
+"""``shprobe sh``: project an environment map onto spherical harmonics and report the error.
+
+Prints the coefficients (a table, or JSON with the conventions named), optionally writes
+the SH irradiance as a lat-long EXR, and reports the truncation error of the SH
+irradiance against a brute-force float64 cosine convolution of the map.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from .. import conventions as cv
+from .. import sh
+from ..envmap import load_latlong
+from ..errors import InvalidArgumentError
+from ..imageio import write_exr
+
+#: Normals on which the truncation error is measured (spherical Fibonacci lattice).
+ERROR_NORMALS = 1000
+#: Size of the box-downsampled copy the brute-force reference convolves.
+REFERENCE_WIDTH, REFERENCE_HEIGHT = 128, 64
+
+
+def _box_weights(n_in: int, n_out: int, edges_in: np.ndarray, edges_out: np.ndarray) -> np.ndarray:
+    """``[n_out, n_in]`` overlap of output intervals with input intervals (in the edges' measure)."""
+    lo = np.maximum(edges_out[:-1, None], edges_in[None, :-1])
+    hi = np.minimum(edges_out[1:, None], edges_in[None, 1:])
+    return np.maximum(hi - lo, 0.0)
+
+
+def box_downsample(image: np.ndarray, height: int = REFERENCE_HEIGHT, width: int = REFERENCE_WIDTH) -> np.ndarray:
+    """Box-filter a lat-long ``[H, W, C]`` image to at most ``height x width`` (float64).
+
+    Each output texel is the solid-angle-weighted mean of the input texels it covers
+    (fractional overlaps included), so ``sum L dOmega`` is preserved exactly. Images
+    already no larger are returned as they are.
+    """
+    img = np.asarray(image, dtype=np.float64)
+    h, w = img.shape[:2]
+    if h <= height and w <= width:
+        return img
+    ho, wo = min(h, height), min(w, width)
+    # columns: overlap in azimuth; rows: overlap in -cos(theta), i.e. solid angle
+    wx = _box_weights(w, wo, np.linspace(0.0, 1.0, w + 1), np.linspace(0.0, 1.0, wo + 1))
+    row_edge = lambda n: -np.cos(np.pi * np.arange(n + 1) / n)  # noqa: E731
+    wy = _box_weights(h, ho, row_edge(h), row_edge(ho))
+    rows = (wy @ img.reshape(h, -1)).reshape(ho, w, -1)  # [ho, w, C]
+    num = np.einsum("aic,bi->abc", rows, wx, optimize=True)
+    den = wy.sum(axis=1)[:, None, None] * wx.sum(axis=1)[None, :, None]
+    return num / den
+
+
+def brute_force_irradiance(image: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Float64 ``E(n) = sum_texels L max(0, n . d) dOmega`` ``[N, C]`` of a lat-long ``[H, W, C]`` image."""
+    h, w, c = image.shape
+    dirs = cv.latlong_texel_directions(h, w).reshape(-1, 3)
+    sa = np.repeat(cv.latlong_texel_solid_angles(h, w), w)
+    cos = np.maximum(normals @ dirs.T, 0.0)
+    return cos @ (image.reshape(-1, c) * sa[:, None])
+
+
+def truncation_error(coeffs: np.ndarray, image: np.ndarray, *, device=None) -> dict:
+    """Mean and max of ``|E_sh - E| / mean(E)`` in luminance over :data:`ERROR_NORMALS` normals.
+
+    ``E`` is the brute-force convolution of a box-downsampled (at most 128x64) copy of
+    ``image``; ``E_sh`` the irradiance of ``coeffs``.
+    """
+    normals = sh.fibonacci_sphere(ERROR_NORMALS)
+    small = box_downsample(image)
+    e_ref = cv.luminance(brute_force_irradiance(small, normals))
+    e_sh = cv.luminance(np.asarray(sh.irradiance(coeffs, normals, device=device), dtype=np.float64))
+    mean_ref = float(e_ref.mean())
+    if mean_ref <= 0.0:
+        raise InvalidArgumentError("envmap", "is black: its mean irradiance is zero")
+    rel = np.abs(e_sh - e_ref) / mean_ref
+    return {
+        "mean": float(rel.mean()),
+        "max": float(rel.max()),
+        "normals": ERROR_NORMALS,
+        "reference": f"float64 cosine convolution of a {small.shape[1]}x{small.shape[0]} box-downsampled copy, luminance",
+        "min_irradiance_sh": float(e_sh.min()),
+    }
+
+
+def _conventions() -> dict:
+    return {
+        "basis": "real orthonormal SH, no Condon-Shortley phase, polynomials in world x, y, z "
+        "(Y(1,-1) = 0.488603 y, Y(1,0) = 0.488603 z, Y(1,1) = 0.488603 x)",
+        "index": "l*(l+1) + m",
+        "coefficients": "radiance projections L_lm = integral L(w) Y_lm(w) dw, not pre-scaled",
+        "irradiance": "E(n) = sum A_l L_lm Y_lm(n), A_0 = pi, A_1 = 2 pi/3, A_2 = pi/4",
+        "frame": "+y up, right-handed (glTF); lat-long centre looks along -z",
+        "units": "linear RGB radiance, W/(sr m^2)",
+    }
+
+
+def _irradiance_map(coeffs: np.ndarray, width: int, device) -> np.ndarray:
+    height = max(1, width // 2)
+    dirs = cv.latlong_texel_directions(height, width).reshape(-1, 3)
+    e = np.asarray(sh.irradiance(coeffs, dirs, device=device), dtype=np.float32)
+    return e.reshape(height, width, -1)
+
+
+def run(args: argparse.Namespace) -> int:
+    order = args.order
+    if not 0 <= order <= sh.MAX_ORDER:
+        raise InvalidArgumentError("--order", f"must be in 0..{sh.MAX_ORDER}, got {order}")
+    if args.irradiance_width < 2:
+        raise InvalidArgumentError("--irradiance-width", f"must be at least 2, got {args.irradiance_width}")
+    image, name = load_latlong(args.envmap)
+    coeffs = sh.project_latlong(image, order, device=args.device)
+    kind = sh.WindowKind(args.window)
+    cutoff = None
+    if kind is sh.WindowKind.AUTO:
+        cutoff = sh.auto_window_cutoff(coeffs, target=sh.WindowTarget.IRRADIANCE)
+        coeffs = sh.window(coeffs, sh.WindowKind.LANCZOS, cutoff=cutoff) if math.isfinite(cutoff) else coeffs
+    elif kind is not sh.WindowKind.NONE:
+        cutoff = float(order + 1)
+        coeffs = sh.window(coeffs, kind)
+    err = truncation_error(coeffs, image, device=args.device)
+
+    if args.irradiance_out:
+        emap = _irradiance_map(coeffs, args.irradiance_width, args.device)
+        write_exr(args.irradiance_out, emap)
+
+    window_info = {"kind": kind.value, "cutoff": None if cutoff is None or not math.isfinite(cutoff) else cutoff}
+    if args.json:
+        doc = {
+            "source": name,
+            "image_size": [int(image.shape[1]), int(image.shape[0])],
+            "order": order,
+            "window": window_info,
+            "channels": ["R", "G", "B"][: coeffs.shape[1]] if coeffs.shape[1] <= 3 else None,
+            "conventions": _conventions(),
+            "coefficients": [
+                {"l": l, "m": m, "index": cv.sh_index(l, m), "value": [float(v) for v in coeffs[cv.sh_index(l, m)]]}
+                for l in range(order + 1) for m in range(-l, l + 1)
+            ],
+            "truncation_error": err,
+        }
+        if args.irradiance_out:
+            doc["irradiance_out"] = str(args.irradiance_out)
+        json.dump(doc, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+
+    out = sys.stdout
+    out.write(f"{name}: {image.shape[1]}x{image.shape[0]} lat-long, SH order {order} ({cv.coeff_count(order)} coefficients)\n")
+    if kind is sh.WindowKind.AUTO and window_info["cutoff"] is None:
+        out.write("window: auto (none needed, the plain expansion is non-negative)\n")
+    elif kind is not sh.WindowKind.NONE:
+        out.write(f"window: {kind.value}, cutoff {cutoff:.4g} bands\n")
+    out.write("radiance projections L_lm (real SH, no Condon-Shortley phase, +y up):\n")
+    out.write(f"  {'l':>2} {'m':>3} {'index':>5} {'R':>12} {'G':>12} {'B':>12}\n")
+    for l in range(order + 1):
+        for m in range(-l, l + 1):
+            k = cv.sh_index(l, m)
+            vals = " ".join(f"{v:12.6g}" for v in coeffs[k])
+            out.write(f"  {l:>2} {m:>3} {k:>5} {vals}\n")
+    out.write(
+        f"irradiance truncation error over {err['normals']} normals (|E_sh - E| / mean E, luminance): "
+        f"mean {100 * err['mean']:.3f}%, max {100 * err['max']:.3f}%\n"
+    )
+    if err["min_irradiance_sh"] < 0:
+        out.write(f"note: the SH irradiance goes negative (min {err['min_irradiance_sh']:.4g}); try --window auto\n")
+    if args.irradiance_out:
+        out.write(f"wrote {args.irradiance_out}\n")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sh",
+        help="project an environment map onto spherical harmonics",
+        description="Project a lat-long environment map (EXR, or the built-in procedural sky) onto "
+        "real spherical harmonics, print the coefficients, and report how well the SH "
+        "irradiance matches a brute-force cosine convolution of the map.",
+        epilog="Coefficients are radiance projections L_lm (not pre-multiplied by pi or A_l) in "
+        "shprobe's convention: real orthonormal SH without the Condon-Shortley phase on world "
+        "x, y, z, index l*(l+1)+m. The truncation error is |E_sh - E| / mean(E) in luminance "
+        f"over {ERROR_NORMALS} spherical-Fibonacci normals, E from a {REFERENCE_WIDTH}x{REFERENCE_HEIGHT} "
+        "box-downsampled copy of the map.",
+    )
+    p.add_argument("envmap", nargs="?", default=None, metavar="ENVMAP.exr",
+                   help="lat-long environment map (OpenEXR); omit for the built-in procedural sky")
+    p.add_argument("--order", type=int, default=2, metavar="N",
+                   help=f"highest SH band, 0..{sh.MAX_ORDER} (default 2: 9 coefficients)")
+    p.add_argument("--window", choices=[k.value for k in sh.WindowKind], default="none",
+                   help="damp high bands against ringing: hann or lanczos with cutoff order+1, or auto "
+                   "(the weakest Lanczos window that keeps the irradiance non-negative); default none")
+    p.add_argument("--json", action="store_true", help="print JSON (coefficients, conventions, error) instead of a table")
+    p.add_argument("--irradiance-out", metavar="E.exr", default=None,
+                   help="write the SH irradiance E(n) (W/m^2) as a lat-long EXR")
+    p.add_argument("--irradiance-width", type=int, default=256, metavar="W",
+                   help="width of the irradiance map in texels (height W/2; default 256)")
+    p.add_argument("--device", default="cpu", help="Warp device for the kernels (default cpu)")
+    p.set_defaults(func=run)

@@ -1,0 +1,144 @@
+"""``shprobe sh``: coefficients, JSON, truncation error, irradiance map, one-line errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shprobe import cli
+from shprobe import conventions as cv
+from shprobe import sh
+from shprobe.commands import sh as sh_cmd
+from shprobe.envmap import procedural_sky
+from shprobe.imageio import read_exr, write_exr
+
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+
+
+def run_json(capsys, *argv):
+    rc = cli.main(["sh", *argv, "--json"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    return json.loads(out)
+
+
+def test_procedural_sky_table(capsys):
+    rc = cli.main(["sh", "--order", "2"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "procedural sky" in out and "truncation error" in out
+    rows = [line for line in out.splitlines() if line.strip()[:1].isdigit()]
+    assert len(rows) == 9
+
+
+def test_procedural_sky_json_matches_library(capsys):
+    doc = run_json(capsys, "--order", "2")
+    assert doc["order"] == 2 and doc["channels"] == ["R", "G", "B"]
+    assert "Condon-Shortley" in doc["conventions"]["basis"]
+    coeffs = np.array([c["value"] for c in doc["coefficients"]])
+    assert coeffs.shape == (9, 3)
+    assert [(c["l"], c["m"]) for c in doc["coefficients"]] == [cv.sh_lm(k) for k in range(9)]
+    np.testing.assert_allclose(coeffs, sh.project_latlong(procedural_sky(), 2), rtol=1e-12)
+    err = doc["truncation_error"]
+    assert err["normals"] == 1000 and 0.0 < err["mean"] <= err["max"]
+
+
+def test_sunset_json_truncation_error(capsys, hdri_path):
+    """Order-2 irradiance of sunset.exr misses the brute-force convolution by about 1% on average."""
+    doc = run_json(capsys, str(hdri_path("sunset")), "--order", "2")
+    assert len(doc["coefficients"]) == 9 and all(len(c["value"]) == 3 for c in doc["coefficients"])
+    err = doc["truncation_error"]
+    # independently measured (128x64 texels, luminance): about 1% mean
+    assert 0.008 < err["mean"] < 0.013
+    assert err["max"] > err["mean"]
+
+
+def test_studio_truncation_error(capsys, hdri_path):
+    """studio.exr has a few small bright lights: order 2 misses by about 8% on average."""
+    err = run_json(capsys, str(hdri_path("studio")), "--order", "2")["truncation_error"]
+    assert 0.065 < err["mean"] < 0.095
+
+
+@pytest.mark.parametrize("name, low, high", [("sunset", 0.008, 0.013), ("studio", 0.065, 0.095)])
+def test_truncation_error_on_bundled_downsamples(name, low, high, capsys):
+    """The 128x64 copies in tests/assets (always present) give the same errors as the full maps."""
+    err = run_json(capsys, str(ASSETS / f"{name}_128x64.exr"), "--order", "2")["truncation_error"]
+    assert low < err["mean"] < high
+
+
+def test_irradiance_out_and_window(tmp_path, capsys):
+    out = tmp_path / "sub" / "E.exr"
+    doc = run_json(capsys, "--order", "3", "--window", "hann", "--irradiance-out", str(out), "--irradiance-width", "64")
+    assert doc["window"] == {"kind": "hann", "cutoff": 4.0}
+    img = read_exr(out)
+    assert img.shape == (32, 64, 3)
+    coeffs = np.array([c["value"] for c in doc["coefficients"]])
+    np.testing.assert_allclose(coeffs, sh.window(sh.project_latlong(procedural_sky(), 3), "hann"), rtol=1e-12)
+    dirs = cv.latlong_texel_directions(32, 64).reshape(-1, 3)
+    np.testing.assert_allclose(img.reshape(-1, 3), sh.irradiance_f64(coeffs, dirs), rtol=1e-5, atol=1e-5)
+    assert not list(out.parent.glob(".E.exr*"))  # no temporary left behind
+
+
+def test_auto_window_reports_cutoff(capsys):
+    """The sky's sun makes the plain order-2 irradiance ring below zero; auto picks a window that stops it."""
+    plain = run_json(capsys, "--order", "2")
+    assert plain["truncation_error"]["min_irradiance_sh"] < 0.0
+    doc = run_json(capsys, "--order", "2", "--window", "auto")
+    assert doc["window"]["kind"] == "auto" and doc["window"]["cutoff"] > 1.0
+    assert doc["truncation_error"]["min_irradiance_sh"] >= 0.0
+    coeffs = np.array([c["value"] for c in doc["coefficients"]])
+    expected = sh.window(sh.project_latlong(procedural_sky(), 2), "lanczos", cutoff=doc["window"]["cutoff"])
+    np.testing.assert_allclose(coeffs, expected, rtol=1e-12)
+
+
+def test_box_downsample_preserves_the_integral(rng):
+    img = rng.random((100, 300, 3))
+    small = sh_cmd.box_downsample(img, 64, 128)
+    assert small.shape == (64, 128, 3)
+
+    def integral(x):
+        h, w = x.shape[:2]
+        return np.einsum("hwc,h->c", x, cv.latlong_texel_solid_angles(h, w))
+
+    np.testing.assert_allclose(integral(small), integral(img), rtol=1e-12)
+    # an exact 8x box of a 512x1024 map equals the solid-angle-weighted mean of each 8x8 tile
+    big = rng.random((64, 128, 1))
+    tiles = sh_cmd.box_downsample(big, 8, 16)
+    sa = cv.latlong_texel_solid_angles(64, 128)[:8]
+    np.testing.assert_allclose(tiles[0, 0, 0], np.sum(big[:8, :8, 0] * sa[:, None]) / (8 * sa.sum()), rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["sh", "/nonexistent/sky.exr"], "no such file"),
+        (["sh", "--order", "9"], "--order"),
+        (["sh", "--order", "-1"], "--order"),
+    ],
+)
+def test_bad_input_one_line_error(argv, fragment, capsys):
+    rc = cli.main(argv)
+    err = capsys.readouterr().err
+    assert rc != 0
+    assert fragment in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_not_an_exr(tmp_path, capsys):
+    bad = tmp_path / "sky.exr"
+    bad.write_text("this is not an image\n")
+    rc = cli.main(["sh", str(bad)])
+    err = capsys.readouterr().err
+    assert rc != 0 and "not an OpenEXR file" in err and len(err.strip().splitlines()) == 1
+
+
+def test_small_exr_round_trip(tmp_path, capsys):
+    """A map smaller than 128x64 is convolved as it is."""
+    img = procedural_sky(32, 64)
+    path = tmp_path / "small.exr"
+    write_exr(path, img)
+    doc = run_json(capsys, str(path), "--order", "1")
+    assert doc["image_size"] == [64, 32] and len(doc["coefficients"]) == 4
