@@ -31,11 +31,31 @@ _initialised = False
 def _init() -> None:
     global _initialised
     if not _initialised:
-        # Warp's banner and per-module compile lines are noise in a library; its warnings are not.
-        if os.environ.get("SHPROBE_WARP_VERBOSE") is None:
-            wp.config.log_level = wp.LOG_WARNING
-        wp.init()
+        # Warp's banner and per-module compile lines are noise in a library; its warnings are
+        # not. $SHPROBE_WARP_LOG (debug, info, warning, error) overrides; the CLI uses error.
+        level = os.environ.get("SHPROBE_WARP_LOG", "warning").upper()
+        wp.config.log_level = getattr(wp, f"LOG_{level}", wp.LOG_WARNING)
+        if level == "ERROR":
+            _init_without_native_warnings()
+        else:
+            wp.init()
         _initialised = True
+
+
+def _init_without_native_warnings() -> None:
+    """``wp.init()`` with stderr closed: Warp's native code prints the missing-CUDA-driver
+    warning unconditionally, which only clutters a CPU machine's command line."""
+    import sys
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            wp.init()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def resolve_device(device: Any = None) -> wp.context.Device:
