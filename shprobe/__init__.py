@@ -20,6 +20,17 @@ from .errors import (
     VolumeFormatError,
 )
 from .imageio import read_exr, write_exr, write_png
+from .loaders import load_scene
+from .scene import EnvironmentLight, Material, Scene, Sun
+from . import scenes
+from .camera import Camera
+from . import reference
+from .grid import ProbeGrid
+from .volume import ProbeVolume
+from .bake import BakeSettings, bake
+from . import query
+from .shade import GlossyModel, ShadeMode, shade
+from .validate import ValidateSettings, ValidationResult, validate
 
 __all__ = [
     "__version__",
@@ -28,6 +39,8 @@ __all__ = [
     "read_exr",
     "write_exr",
     "write_png",
+    "Camera",
+    "reference",
     "ShprobeError",
     "InvalidArgumentError",
     "ShprobeFileError",
@@ -35,4 +48,21 @@ __all__ = [
     "SceneError",
     "VolumeFormatError",
     "DeviceError",
+    "load_scene",
+    "Scene",
+    "Material",
+    "Sun",
+    "EnvironmentLight",
+    "scenes",
+    "ProbeGrid",
+    "ProbeVolume",
+    "BakeSettings",
+    "bake",
+    "query",
+    "shade",
+    "GlossyModel",
+    "ShadeMode",
+    "validate",
+    "ValidateSettings",
+    "ValidationResult",
 ]

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from . import __version__
 from .errors import ShprobeError
 
 #: Subcommand modules under shprobe.commands, in the order ``--help`` lists them.
-COMMAND_MODULES = ["sh", "scene"]
+COMMAND_MODULES = ["sh", "scene", "bake", "reference", "render", "query", "validate"]
 
 EXIT_BAD_INPUT = 2
 
@@ -41,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # A CPU-only machine makes Warp warn about the missing CUDA driver on every run.
+    os.environ.setdefault("SHPROBE_WARP_LOG", "error")
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:

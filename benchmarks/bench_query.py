@@ -1,0 +1,167 @@
+"""Throughput of probe-volume irradiance queries (points/s) and shading, against numpy float64.
+
+The Warp query kernel on the CPU with one thread and with every core (``launch_split``),
+or on CUDA (``--device cuda``), and the float64 numpy reference
+(:func:`shprobe.query.irradiance_f64`), all in one run. Two weightings: ``trilinear``
+(every extra weight off) and ``ddgi`` (validity, back-face and Chebyshev visibility, with
+view directions). Each figure is the median of repeats after a warm-up call (compilation
+excluded). Warp inputs are float32 device arrays, so the figures are the kernel, its
+launch and the output allocation, not host copies. The volume is order 2 on a 16^3 grid
+with random coefficients, states and distance moments; the points fill it uniformly.
+
+    python benchmarks/bench_query.py [--quick] [--device cpu|cuda] [--points N] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from shprobe import conventions as cv
+from shprobe import query
+from shprobe._arrays import resolve_device
+from shprobe._io import atomic_path
+from shprobe.errors import ShprobeError
+from shprobe.grid import ProbeGrid
+from shprobe.shade import shade
+from shprobe.volume import ProbeVolume
+
+WEIGHTINGS = {
+    "trilinear": dict(validity=False, backface=False, visibility=False),
+    "ddgi": dict(validity=True, backface=True, visibility=True),
+}
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()  # warm-up: compiles and loads the kernel, uploads the volume
+    wp.synchronize()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        wp.synchronize()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def make_volume(rng, resolution: int = 16, order: int = 2) -> ProbeVolume:
+    grid = ProbeGrid(origin=(0, 0, 0), spacing=0.5, resolution=(resolution,) * 3)
+    n, k = grid.probe_count, cv.coeff_count(order)
+    coeffs = rng.normal(size=(n, k, 3)).astype(np.float32)
+    coeffs[:, 0] += 4.0
+    vis = np.zeros((n, 4, 2), np.float32)
+    mean = rng.uniform(0.2, 1.0, n)
+    vis[:, 0, 0] = mean / 0.28209479177387814
+    vis[:, 0, 1] = (mean**2 + 0.02) / 0.28209479177387814
+    vis[:, 1:, 0] = rng.normal(size=(n, 3)) * 0.1
+    return ProbeVolume(grid=grid, order=order, coefficients=coeffs, standard_error=np.zeros_like(coeffs),
+                       sample_count=np.full(n, 256, np.int64), state=rng.choice([0, 1, 2], n, p=[0.8, 0.1, 0.1]).astype(np.uint8),
+                       offsets=np.zeros((n, 3), np.float32), backface_fraction=np.zeros(n, np.float32),
+                       visibility=vis, visibility_max_distance=2.0)
+
+
+def numpy_reference(vol, points, normals, view, options, chunk: int = 50_000):
+    for lo in range(0, points.shape[0], chunk):
+        hi = lo + chunk
+        query.irradiance_f64(vol, points[lo:hi], normals[lo:hi], view_dirs=view[lo:hi] if view is not None else None,
+                             **options)
+
+
+def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_too: bool) -> list[dict]:
+    dev = resolve_device(device_name)
+    rng = np.random.default_rng(0)
+    vol = make_volume(rng)
+    extent = (np.asarray(vol.grid.resolution) - 1) * vol.grid.spacing
+    points = rng.uniform(0, 1, size=(count, 3)) * extent
+    normals = rng.normal(size=(count, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    view = rng.normal(size=(count, 3))
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    p_w = wp.array(points.astype(np.float32), dtype=wp.vec3, device=dev)
+    n_w = wp.array(normals.astype(np.float32), dtype=wp.vec3, device=dev)
+    v_w = wp.array(view.astype(np.float32), dtype=wp.vec3, device=dev)
+    dv = query.upload(vol, dev)
+    threads = [None] if dev.is_cuda else sorted({1, os.cpu_count() or 1})
+    rows = []
+    m = min(numpy_count, count)
+    for name, options in WEIGHTINGS.items():
+        vd = view[:m] if name == "ddgi" else None
+        t = median_time(lambda: numpy_reference(vol, points[:m], normals[:m], vd, options), max(1, repeats // 2))
+        rows.append(dict(stage="irradiance", weights=name, impl="numpy float64", threads=1, count=m, seconds=t,
+                         per_second=m / t))
+        for th in threads:
+            vw = v_w if name == "ddgi" else None
+            t = median_time(lambda: query.irradiance(dv, p_w, n_w, view_dirs=vw, threads=th, **options), repeats)
+            rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias}", threads=th or 0, count=count,
+                             seconds=t, per_second=count / t))
+    if shade_too:
+        color = wp.array(np.full((count, 3), 0.7, np.float32), dtype=wp.vec3, device=dev)
+        rough = wp.array(rng.uniform(size=count).astype(np.float32), dtype=wp.float32, device=dev)
+        metal = wp.array(rng.uniform(size=count).astype(np.float32), dtype=wp.float32, device=dev)
+        for th in threads:
+            t = median_time(lambda: shade(dv, p_w, n_w, v_w, color, rough, metal, threads=th), repeats)
+            rows.append(dict(stage="shade full", weights="ddgi", impl=f"warp {dev.alias}", threads=th or 0,
+                             count=count, seconds=t, per_second=count / t))
+    return rows
+
+
+def print_table(rows: list[dict]) -> None:
+    base = {r["weights"]: r["per_second"] for r in rows if r["impl"].startswith("numpy")}
+    print(f"{'stage':<11} {'weights':<10} {'implementation':<16} {'threads':>7} {'count':>10} "
+          f"{'median s':>10} {'points/s':>12} {'vs numpy':>9}")
+    for r in rows:
+        threads = "-" if r["threads"] == 0 else str(r["threads"])
+        ratio = r["per_second"] / base[r["weights"]]
+        print(f"{r['stage']:<11} {r['weights']:<10} {r['impl']:<16} {threads:>7} {r['count']:>10} "
+              f"{r['seconds']:>10.5f} {r['per_second']:>12.4g} {ratio:>8.1f}x")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cpu", help="Warp device (cpu or cuda); default cpu")
+    p.add_argument("--points", type=int, default=None,
+                   help="query points (default 4e6 on the CPU, 64e6 on CUDA)")
+    p.add_argument("--numpy-points", type=int, default=200_000, help="points for the numpy reference (default 2e5)")
+    p.add_argument("--repeats", type=int, default=7, help="timed repeats after the warm-up (default 7)")
+    p.add_argument("--no-shade", action="store_true", help="skip the shading rows")
+    p.add_argument("--quick", action="store_true", help="small sizes and 3 repeats (a smoke run)")
+    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the results as JSON")
+    args = p.parse_args(argv)
+    try:
+        dev = resolve_device(args.device)
+        count = args.points or (64_000_000 if dev.is_cuda else 4_000_000)
+        if args.quick:
+            count, args.numpy_points, args.repeats = 100_000, 20_000, 3
+        rows = bench(args.device, count, args.numpy_points, args.repeats, not args.no_shade)
+    except ShprobeError as exc:
+        print(f"bench_query: error: {exc}", file=sys.stderr)
+        return 2
+    print_table(rows)
+    if args.json is not None:
+        doc = {
+            "benchmark": "bench_query",
+            "device": str(resolve_device(args.device)),
+            "device_name": getattr(resolve_device(args.device), "name", ""),
+            "machine": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+            "python": sys.version.split()[0],
+            "warp": wp.__version__,
+            "repeats": args.repeats,
+            "rows": rows,
+        }
+        with atomic_path(args.json) as tmp:
+            tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,529 @@
+"""The probe bake on a Warp device: path tracing from probes and per-probe SH accumulation.
+
+Launched by :mod:`shprobe.bake`, one pass at a time over the *active* probes of a brick
+(``slots[a]`` = brick-local index of active probe ``a``). Every 1-D kernel takes
+``base: int`` first and uses ``base + wp.tid()`` (:func:`shprobe._arrays.launch_split`).
+
+Per pass, probe ``p`` shoots ``ray_count`` rays along the spherical Fibonacci set turned by
+a uniformly random rotation drawn from key ``(seed, p, pass, ROTATION_STREAM, 0)``; the
+directions are generated in the volume's frame and turned to world by ``grid_rotation``.
+
+:func:`trace_kernel` estimates ``L_lm = integral L(w) Y_lm(w) dw`` with two strategies
+combined by the power heuristic (Veach 1997), as a bake of small bright lights needs:
+
+* the ray itself (marginal density ``1 / (4 pi)``): light it sees directly (emitters,
+  environment, sun) weighted against light sampling, plus the path traced on from its
+  first hit (:func:`trace_from_hit`: two-sided Lambertian bounces, next-event estimation
+  of every light type with MIS against cosine-weighted BSDF sampling, Russian roulette
+  from bounce ``rr_start`` on, at most ``bounces`` reflections);
+* one light sample per light type from the probe, with the complementary weight.
+
+Vertex ``k`` of ray ``r`` draws its uniforms from key ``(seed, p, pass, r, k)``
+(dimensions 0-2 emitter, 3-4 environment, 5-6 sun, 7-8 BSDF, 9 roulette; ``k = 0`` is the
+probe), so results do not depend on launch split or thread count.
+
+:func:`accumulate_kernel` then gives one thread per probe, which sums its rays **in ray
+order**: the pass estimate ``(4 pi / N) sum_i L_i Y(w_i) + (1 / N) sum_ik V_ik Y(d_ik)``
+(unbiased under the random rotation) is added to per-probe float64 sums of the estimates
+and of their squares (the spread across passes gives the standard error), and likewise the
+order-1 SH of hit distance and squared hit distance. No float atomics, so the reductions
+are deterministic.
+
+:func:`classify_kernel` and :func:`relocate_kernel` find probes inside geometry (more than
+``backface_threshold`` of the first hits on back faces) and move them, DDGI's rule
+(Majercik et al., "Scaling Probe-Based Real-Time Dynamic Global Illumination for
+Production", JCGT 10(2), 2021): through the closest back face, by its distance plus a
+clearance, if the total offset stays within ``max_offset`` of a cell on every axis.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import warp as wp
+
+from .random import random_key, random_uniform, random_uniform3
+from .sampling import INV_PI, cosine_hemisphere, power_heuristic, spherical_fibonacci, to_world, uniform_rotation
+from .scene import (
+    SceneData,
+    emitter_pdf_area,
+    emitter_sample,
+    env_pdf,
+    env_radiance,
+    env_sample,
+    in_sun_cone,
+    sun_sample,
+    surface_albedo,
+    surface_emission,
+)
+from .sh import sh_basis_func
+
+wp.set_module_options({"enable_backward": False})
+
+#: The ``ray`` field of the key that draws each probe's per-pass rotation.
+ROTATION_STREAM = 2147483647
+#: Pass indices at and above this draw the rays of the inside-geometry classification.
+CLASSIFY_PASS_BASE = 1073741824
+#: Farther than any scene: ``max_t`` of rays that may escape.
+RAY_FAR = wp.constant(1.0e30)
+#: Coefficient count of the hit-distance moments (SH order 1).
+VISIBILITY_COEFFS = 4
+
+
+@wp.func
+def probe_ray_direction(seed: int, probe: int, pass_index: int, ray: int, ray_count: int) -> wp.vec3:
+    """Direction of ray ``ray`` of ``ray_count`` of probe ``probe`` in pass ``pass_index`` (volume frame)."""
+    rot_key = random_key(seed, probe, pass_index, ROTATION_STREAM, 0)
+    q = uniform_rotation(random_uniform3(rot_key, 0))
+    return wp.quat_rotate(q, spherical_fibonacci(ray, ray_count))
+
+
+@wp.func
+def max3(v: wp.vec3) -> float:
+    return wp.max(v[0], wp.max(v[1], v[2]))
+
+
+UNIFORM_SPHERE_PDF = wp.constant(0.07957747154594767)  # 1 / (4 pi)
+
+
+@wp.func
+def trace_from_hit(
+    scene: SceneData,
+    x: wp.vec3,
+    ng: wp.vec3,
+    tri: int,
+    wo: wp.vec3,
+    seed: int,
+    probe: int,
+    pass_index: int,
+    ray: int,
+    bounces: int,
+    rr_start: int,
+    ray_epsilon: float,
+) -> wp.vec4:
+    """Radiance reflected towards ``wo`` at surface point ``x`` (geometric normal ``ng``, triangle ``tri``).
+
+    The point's own emission is not included (the caller weights it). Returns ``(r, g, b,
+    segments)`` with ``segments`` the rays traced (shadow and continuation).
+    """
+    radiance = wp.vec3(0.0)
+    segments = int(0)
+    throughput = wp.vec3(1.0)
+    depth = int(1)
+    while depth <= bounces:
+        # two-sided Lambertian: reflect on the side the path arrived from
+        n = ng
+        if wp.dot(ng, wo) < 0.0:
+            n = -ng
+        albedo = surface_albedo(scene, tri)
+        key = random_key(seed, probe, pass_index, ray, depth)
+        p = x + n * ray_epsilon  # every new ray leaves on the n side: offset along the geometric normal
+        f_scale = wp.cw_mul(throughput, albedo) * INV_PI  # throughput * f
+
+        if scene.emitter_count > 0:
+            es = emitter_sample(scene, random_uniform(key, 0), random_uniform(key, 1), random_uniform(key, 2))
+            to_light = es.point - p
+            dist2 = wp.dot(to_light, to_light)
+            if es.pdf_area > 0.0 and dist2 > 4.0 * ray_epsilon * ray_epsilon:
+                dist = wp.sqrt(dist2)
+                wl = to_light / dist
+                cos_x = wp.dot(n, wl)
+                cos_l = wp.abs(wp.dot(es.normal, wl))
+                if cos_x > 0.0 and cos_l > 0.0:
+                    segments += 1
+                    if not wp.mesh_query_ray_anyhit(scene.mesh, p, wl, dist - 2.0 * ray_epsilon):
+                        pdf_light = es.pdf_area * dist2 / cos_l
+                        mis = power_heuristic(pdf_light, cos_x * INV_PI)
+                        radiance = radiance + wp.cw_mul(f_scale, es.radiance) * (cos_x * mis / pdf_light)
+
+        if scene.env_present != 0:
+            ds = env_sample(scene, random_uniform(key, 3), random_uniform(key, 4))
+            cos_x = wp.dot(n, ds.direction)
+            if cos_x > 0.0 and ds.pdf > 0.0:
+                segments += 1
+                if not wp.mesh_query_ray_anyhit(scene.mesh, p, ds.direction, RAY_FAR):
+                    mis = power_heuristic(ds.pdf, cos_x * INV_PI)
+                    radiance = radiance + wp.cw_mul(f_scale, env_radiance(scene, ds.direction)) * (cos_x * mis / ds.pdf)
+
+        if scene.sun_present != 0:
+            ss = sun_sample(scene, random_uniform(key, 5), random_uniform(key, 6))
+            cos_x = wp.dot(n, ss.direction)
+            if cos_x > 0.0 and ss.pdf > 0.0:
+                segments += 1
+                if not wp.mesh_query_ray_anyhit(scene.mesh, p, ss.direction, RAY_FAR):
+                    mis = power_heuristic(ss.pdf, cos_x * INV_PI)
+                    radiance = radiance + wp.cw_mul(f_scale, scene.sun_radiance) * (cos_x * mis / ss.pdf)
+
+        # continue by cosine sampling: f cos / pdf = albedo
+        local = cosine_hemisphere(wp.vec2(random_uniform(key, 7), random_uniform(key, 8)))
+        wi = wp.normalize(to_world(local, n))
+        pdf_bsdf = wp.max(wp.dot(n, wi), 0.0) * INV_PI
+        throughput = wp.cw_mul(throughput, albedo)
+        if depth >= rr_start:
+            survive = wp.min(max3(throughput), 0.95)
+            if random_uniform(key, 9) >= survive:
+                break
+            throughput = throughput / survive
+        if max3(throughput) <= 0.0:
+            break
+
+        segments += 1
+        q = wp.mesh_query_ray(scene.mesh, p, wi, RAY_FAR)
+        if not q.result:
+            if scene.env_present != 0:
+                mis = power_heuristic(pdf_bsdf, env_pdf(scene, wi))
+                radiance = radiance + wp.cw_mul(throughput, env_radiance(scene, wi)) * mis
+            if in_sun_cone(scene, wi):
+                mis = power_heuristic(pdf_bsdf, scene.sun_pdf)
+                radiance = radiance + wp.cw_mul(throughput, scene.sun_radiance) * mis
+            break
+        tri = q.face
+        ng = q.normal
+        x = p + wi * q.t
+        le = surface_emission(scene, tri)
+        if max3(le) > 0.0:
+            cos_l = wp.abs(wp.dot(ng, wi))
+            mis = float(1.0)
+            if cos_l > 0.0:
+                pdf_light = emitter_pdf_area(scene, tri) * q.t * q.t / cos_l
+                mis = power_heuristic(pdf_bsdf, pdf_light)
+            radiance = radiance + wp.cw_mul(throughput, le) * mis
+        wo = -wi
+        depth += 1
+    return wp.vec4(radiance[0], radiance[1], radiance[2], float(segments))
+
+
+@functools.lru_cache(maxsize=None)
+def trace_kernel(has_geometry: bool):
+    """Kernel: one thread per (active probe, ray) of one pass.
+
+    Inputs: ``base``, ``scene``, ``positions [brick]`` (world, offsets applied),
+    ``slots [active]``, ``brick_start`` (global index of brick probe 0), ``grid_rotation``,
+    ``seed``, ``pass_index``, ``ray_count``, ``bounces``, ``rr_start``, ``ray_epsilon``,
+    ``max_distance``. Outputs ``[active * ray_count]``: ``directions`` (volume frame),
+    ``radiance`` (along the ray, light seen directly weighted by MIS), ``distance`` (hit
+    distance clamped to ``max_distance``; misses ``max_distance``), ``backface`` (1 for a
+    first hit on a back face), ``segments``; and ``[active * ray_count * 3]``
+    ``light_directions`` (volume frame) and ``light_values``: one sample of each light type
+    (emitters, environment, sun) seen from the probe, as ``L_e w / pdf`` with ``w`` its MIS
+    weight against the uniform marginal density ``1 / (4 pi)`` of the ray directions (zero
+    where occluded or absent).
+    Without geometry (a sky-only bake) nothing is occluded and the mesh is never queried.
+    """
+    HAS_GEOMETRY = bool(has_geometry)
+
+    def trace(
+        base: int,
+        scene: SceneData,
+        positions: wp.array(dtype=wp.vec3),
+        slots: wp.array(dtype=wp.int32),
+        brick_start: int,
+        grid_rotation: wp.mat33,
+        seed: int,
+        pass_index: int,
+        ray_count: int,
+        bounces: int,
+        rr_start: int,
+        ray_epsilon: float,
+        max_distance: float,
+        directions: wp.array(dtype=wp.vec3),
+        radiance: wp.array(dtype=wp.vec3),
+        distance: wp.array(dtype=float),
+        backface: wp.array(dtype=wp.int32),
+        segments: wp.array(dtype=wp.int32),
+        light_directions: wp.array(dtype=wp.vec3),
+        light_values: wp.array(dtype=wp.vec3),
+    ):
+        tid = base + wp.tid()
+        slot = tid // ray_count
+        ray = tid - slot * ray_count
+        local_probe = slots[slot]
+        probe = brick_start + local_probe
+        origin = positions[local_probe]
+        to_local = wp.transpose(grid_rotation)
+        d_local = probe_ray_direction(seed, probe, pass_index, ray, ray_count)
+        w = wp.normalize(grid_rotation * d_local)
+        directions[tid] = d_local
+        key = random_key(seed, probe, pass_index, ray, 0)
+        segs = int(1)
+
+        # light sampling at the probe (vertex 0), MIS against the ray directions
+        zero = wp.vec3(0.0)
+        lbase = 3 * tid
+        light_directions[lbase + 0] = wp.vec3(0.0, 0.0, 1.0)
+        light_values[lbase + 0] = zero
+        if wp.static(HAS_GEOMETRY):
+            if scene.emitter_count > 0:
+                es = emitter_sample(scene, random_uniform(key, 0), random_uniform(key, 1), random_uniform(key, 2))
+                to_light = es.point - origin
+                dist2 = wp.dot(to_light, to_light)
+                if es.pdf_area > 0.0 and dist2 > 4.0 * ray_epsilon * ray_epsilon:
+                    dist = wp.sqrt(dist2)
+                    wl = to_light / dist
+                    cos_l = wp.abs(wp.dot(es.normal, wl))
+                    if cos_l > 0.0:
+                        segs += 1
+                        light_directions[lbase + 0] = to_local * wl
+                        if not wp.mesh_query_ray_anyhit(scene.mesh, origin, wl, dist - 2.0 * ray_epsilon):
+                            pdf_light = es.pdf_area * dist2 / cos_l
+                            mis = power_heuristic(pdf_light, UNIFORM_SPHERE_PDF)
+                            light_values[lbase + 0] = es.radiance * (mis / pdf_light)
+        light_directions[lbase + 1] = wp.vec3(0.0, 0.0, 1.0)
+        light_values[lbase + 1] = zero
+        if scene.env_present != 0:
+            ds = env_sample(scene, random_uniform(key, 3), random_uniform(key, 4))
+            if ds.pdf > 0.0:
+                light_directions[lbase + 1] = to_local * ds.direction
+                visible = True
+                if wp.static(HAS_GEOMETRY):
+                    segs += 1
+                    visible = not wp.mesh_query_ray_anyhit(scene.mesh, origin, ds.direction, RAY_FAR)
+                if visible:
+                    mis = power_heuristic(ds.pdf, UNIFORM_SPHERE_PDF)
+                    light_values[lbase + 1] = env_radiance(scene, ds.direction) * (mis / ds.pdf)
+        light_directions[lbase + 2] = wp.vec3(0.0, 0.0, 1.0)
+        light_values[lbase + 2] = zero
+        if scene.sun_present != 0:
+            ss = sun_sample(scene, random_uniform(key, 5), random_uniform(key, 6))
+            if ss.pdf > 0.0:
+                light_directions[lbase + 2] = to_local * ss.direction
+                visible = True
+                if wp.static(HAS_GEOMETRY):
+                    segs += 1
+                    visible = not wp.mesh_query_ray_anyhit(scene.mesh, origin, ss.direction, RAY_FAR)
+                if visible:
+                    mis = power_heuristic(ss.pdf, UNIFORM_SPHERE_PDF)
+                    light_values[lbase + 2] = scene.sun_radiance * (mis / ss.pdf)
+
+        # the ray itself
+        le = wp.vec3(0.0)
+        dist = max_distance
+        back = int(0)
+        escaped = True
+        if wp.static(HAS_GEOMETRY):
+            hit = wp.mesh_query_ray(scene.mesh, origin, w, RAY_FAR)
+            if hit.result:
+                escaped = False
+                dist = wp.min(hit.t, max_distance)
+                if hit.sign < 0.0:
+                    back = 1
+                emitted = surface_emission(scene, hit.face)
+                if max3(emitted) > 0.0:
+                    cos_l = wp.abs(wp.dot(hit.normal, w))
+                    mis = float(1.0)
+                    if cos_l > 0.0:
+                        pdf_light = emitter_pdf_area(scene, hit.face) * hit.t * hit.t / cos_l
+                        mis = power_heuristic(UNIFORM_SPHERE_PDF, pdf_light)
+                    le = emitted * mis
+                x = origin + w * hit.t
+                result = trace_from_hit(scene, x, hit.normal, hit.face, -w, seed, probe, pass_index, ray, bounces,
+                                        rr_start, ray_epsilon)
+                le = le + wp.vec3(result[0], result[1], result[2])
+                segs += int(result[3])
+        if escaped:
+            if scene.env_present != 0:
+                le = env_radiance(scene, w) * power_heuristic(UNIFORM_SPHERE_PDF, env_pdf(scene, w))
+            if in_sun_cone(scene, w):
+                le = le + scene.sun_radiance * power_heuristic(UNIFORM_SPHERE_PDF, scene.sun_pdf)
+        radiance[tid] = le
+        distance[tid] = dist
+        backface[tid] = back
+        segments[tid] = segs
+
+    name = "bake_trace_geometry" if HAS_GEOMETRY else "bake_trace_sky"
+    return wp.kernel(trace, module="unique", enable_backward=False, name=name)
+
+
+@functools.lru_cache(maxsize=None)
+def accumulate_kernel(order: int):
+    """Kernel: one thread per active probe; adds this pass's SH estimates to the brick's sums.
+
+    Inputs: ``base``, ``slots [active]``, ``ray_count``, ``weight`` (``4 pi / ray_count``),
+    ``light_weight`` (``1 / ray_count``), and the ray buffers of :func:`trace_kernel`: the
+    estimate is ``weight sum_i L_i Y(w_i) + light_weight sum_i sum_k V_ik Y(d_ik)``. In-out, indexed by
+    brick-local probe: ``coeff_sum``/``coeff_sum_sq`` ``[brick, coeff_count, 3]`` float64
+    (sums over passes of the pass estimates and their squares), ``visibility_sum``
+    ``[brick, 4, 2]`` float64 (pass estimates of the order-1 SH of d and d^2),
+    ``backface_count`` and ``pass_count`` ``[brick]`` int32, ``segment_count`` ``[brick]`` int64.
+    """
+    ORDER = int(order)
+    COUNT = (ORDER + 1) ** 2
+    basis = sh_basis_func(ORDER)
+    vis_basis = sh_basis_func(1)
+    vec_t = wp.types.vector(length=COUNT, dtype=wp.float32)
+
+    def accumulate(
+        base: int,
+        slots: wp.array(dtype=wp.int32),
+        ray_count: int,
+        weight: float,
+        light_weight: float,
+        directions: wp.array(dtype=wp.vec3),
+        radiance: wp.array(dtype=wp.vec3),
+        distance: wp.array(dtype=float),
+        backface: wp.array(dtype=wp.int32),
+        segments: wp.array(dtype=wp.int32),
+        light_directions: wp.array(dtype=wp.vec3),
+        light_values: wp.array(dtype=wp.vec3),
+        coeff_sum: wp.array3d(dtype=wp.float64),
+        coeff_sum_sq: wp.array3d(dtype=wp.float64),
+        visibility_sum: wp.array3d(dtype=wp.float64),
+        backface_count: wp.array(dtype=wp.int32),
+        pass_count: wp.array(dtype=wp.int32),
+        segment_count: wp.array(dtype=wp.int64),
+    ):
+        slot = base + wp.tid()
+        p = slots[slot]
+        acc_r = vec_t()
+        acc_g = vec_t()
+        acc_b = vec_t()
+        acc_d = wp.vec4()
+        acc_d2 = wp.vec4()
+        backs = int(0)
+        segs = wp.int64(0)
+        start = slot * ray_count
+        for j in range(ray_count):
+            i = start + j
+            d = directions[i]
+            y = basis(d)
+            le = radiance[i]
+            acc_r = acc_r + y * le[0]
+            acc_g = acc_g + y * le[1]
+            acc_b = acc_b + y * le[2]
+            y1 = vis_basis(d)
+            t = distance[i]
+            y1v = wp.vec4(y1[0], y1[1], y1[2], y1[3])
+            acc_d = acc_d + y1v * t
+            acc_d2 = acc_d2 + y1v * (t * t)
+            backs += backface[i]
+            segs += wp.int64(segments[i])
+        lacc_r = vec_t()
+        lacc_g = vec_t()
+        lacc_b = vec_t()
+        for j in range(3 * ray_count):
+            i = 3 * start + j
+            v = light_values[i]
+            if v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0:
+                y = basis(light_directions[i])
+                lacc_r = lacc_r + y * v[0]
+                lacc_g = lacc_g + y * v[1]
+                lacc_b = lacc_b + y * v[2]
+        for k in range(COUNT):
+            er = wp.float64(acc_r[k] * weight + lacc_r[k] * light_weight)
+            eg = wp.float64(acc_g[k] * weight + lacc_g[k] * light_weight)
+            eb = wp.float64(acc_b[k] * weight + lacc_b[k] * light_weight)
+            coeff_sum[p, k, 0] = coeff_sum[p, k, 0] + er
+            coeff_sum[p, k, 1] = coeff_sum[p, k, 1] + eg
+            coeff_sum[p, k, 2] = coeff_sum[p, k, 2] + eb
+            coeff_sum_sq[p, k, 0] = coeff_sum_sq[p, k, 0] + er * er
+            coeff_sum_sq[p, k, 1] = coeff_sum_sq[p, k, 1] + eg * eg
+            coeff_sum_sq[p, k, 2] = coeff_sum_sq[p, k, 2] + eb * eb
+        for k in range(4):
+            visibility_sum[p, k, 0] = visibility_sum[p, k, 0] + wp.float64(acc_d[k] * weight)
+            visibility_sum[p, k, 1] = visibility_sum[p, k, 1] + wp.float64(acc_d2[k] * weight)
+        backface_count[p] = backface_count[p] + backs
+        pass_count[p] = pass_count[p] + 1
+        segment_count[p] = segment_count[p] + segs
+
+    return wp.kernel(accumulate, module="unique", enable_backward=False, name=f"bake_accumulate_o{ORDER}")
+
+
+@wp.kernel
+def classify_kernel(
+    base: int,
+    scene: SceneData,
+    positions: wp.array(dtype=wp.vec3),
+    slots: wp.array(dtype=wp.int32),
+    brick_start: int,
+    seed: int,
+    pass_index: int,
+    ray_count: int,
+    directions: wp.array(dtype=wp.vec3),
+    distance: wp.array(dtype=float),
+    backface: wp.array(dtype=wp.int32),
+):
+    """First hits only, one thread per (active probe, ray): world ``directions``, ``distance``
+    (``RAY_FAR`` for misses) and ``backface`` (1 on a back face), for the inside test."""
+    tid = base + wp.tid()
+    slot = tid // ray_count
+    ray = tid - slot * ray_count
+    local_probe = slots[slot]
+    probe = brick_start + local_probe
+    w = probe_ray_direction(seed, probe, pass_index, ray, ray_count)
+    directions[tid] = w
+    hit = wp.mesh_query_ray(scene.mesh, positions[local_probe], w, RAY_FAR)
+    t = RAY_FAR
+    back = int(0)
+    if hit.result:
+        t = hit.t
+        if hit.sign < 0.0:
+            back = 1
+    distance[tid] = t
+    backface[tid] = back
+
+
+@wp.kernel
+def relocate_kernel(
+    base: int,
+    slots: wp.array(dtype=wp.int32),
+    ray_count: int,
+    directions: wp.array(dtype=wp.vec3),
+    distance: wp.array(dtype=float),
+    backface: wp.array(dtype=wp.int32),
+    backface_threshold: float,
+    clearance: float,
+    max_offset: wp.vec3,
+    grid_rotation: wp.mat33,
+    offsets: wp.array(dtype=wp.vec3),
+    inside: wp.array(dtype=wp.int32),
+    backface_fraction: wp.array(dtype=float),
+):
+    """One thread per active probe: the inside test and DDGI's move through the closest back face.
+
+    ``offsets`` (world, per brick-local probe) is updated in place when the probe is inside
+    and the move keeps ``|rotation^T offset| <= max_offset`` per axis; ``inside`` and
+    ``backface_fraction`` are written for the probe.
+    """
+    slot = base + wp.tid()
+    p = slots[slot]
+    backs = int(0)
+    closest_back = RAY_FAR
+    closest_dir = wp.vec3(0.0)
+    start = slot * ray_count
+    for j in range(ray_count):
+        i = start + j
+        if backface[i] != 0:
+            backs += 1
+            if distance[i] < closest_back:
+                closest_back = distance[i]
+                closest_dir = directions[i]
+    fraction = float(backs) / float(ray_count)
+    backface_fraction[p] = fraction
+    is_inside = int(0)
+    if fraction > backface_threshold and backs > 0:
+        is_inside = 1
+        proposed = offsets[p] + closest_dir * (closest_back + clearance)
+        local = wp.transpose(grid_rotation) * proposed
+        if wp.abs(local[0]) <= max_offset[0] and wp.abs(local[1]) <= max_offset[1] and wp.abs(local[2]) <= max_offset[2]:
+            offsets[p] = proposed
+    inside[p] = is_inside
+
+
+@wp.kernel
+def cast_rays_kernel(
+    base: int,
+    mesh: wp.uint64,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    t_out: wp.array(dtype=float),
+    face_out: wp.array(dtype=wp.int32),
+):
+    """Bare closest-hit queries (``t = inf``-like ``RAY_FAR`` and face -1 on a miss), for benchmarks."""
+    i = base + wp.tid()
+    hit = wp.mesh_query_ray(mesh, origins[i], directions[i], RAY_FAR)
+    if hit.result:
+        t_out[i] = hit.t
+        face_out[i] = hit.face
+    else:
+        t_out[i] = RAY_FAR
+        face_out[i] = -1

@@ -1,0 +1,72 @@
+"""The split-sum DFG table as a Warp kernel (Karis, "Real Shading in Unreal Engine 4", 2013).
+
+For view cosine ``n.v`` and perceptual roughness ``r`` (``alpha = r^2``) the table holds
+``(A, B)`` with ``integral f(v, l) cos dl = F0 A + B`` for Schlick's Fresnel, the GGX
+distribution and the height-correlated Smith ``G2`` (:mod:`shprobe.kernels.brdf`):
+
+* with the cosine (``include_cosine = 1``): ``A = E[(1 - w) G2 (v.h) / ((n.h)(n.v))]``,
+  ``B = E[w G2 (v.h) / ((n.h)(n.v))]`` over half vectors drawn from ``D(h) (n.h)``, with
+  ``w = (1 - v.h)^5`` and samples whose ``l = reflect(v, h)`` falls below the surface counted as 0;
+* without it (``include_cosine = 0``): the same weights divided by ``n.l``, the integral of
+  ``f`` alone.
+
+Cell ``(i, j)`` of a ``[size, size]`` table sits at ``n.v = (i + 0.5) / size`` and
+``r = (j + 0.5) / size``. Each thread integrates one cell with ``sample_count`` points
+``(q, u2)`` of the rank-1 lattice ``((k + 0.5) / S, frac(k / phi))`` (phi the golden
+ratio). The sampling variable is ``1 - u1 = q^2`` (weight ``2 q``): the estimator's weight
+grows like ``1 / (n.h)`` in GGX's tail (``u1 -> 1``), an integrable singularity that this
+substitution removes, so the lattice converges quickly even at grazing ``n.v``.
+"""
+
+import warp as wp
+
+from .brdf import ggx_half_from_tail, schlick_weight, smith_g2
+
+wp.set_module_options({"enable_backward": False})
+
+INV_GOLDEN = wp.constant(wp.float64(0.61803398874989484820))
+
+
+@wp.func
+def lattice_point(s: int, count: int) -> wp.vec2:
+    u1 = (float(s) + 0.5) / float(count)
+    x = wp.float64(s) * INV_GOLDEN
+    u2 = float(x - wp.floor(x))
+    return wp.vec2(u1, u2)
+
+
+@wp.kernel
+def dfg_kernel(
+    base: int,
+    size: int,
+    sample_count: int,
+    include_cosine: int,
+    table: wp.array2d(dtype=wp.vec2),
+):
+    """``table[i, j] = (A, B)`` at ``n.v = (i + 0.5) / size``, roughness ``(j + 0.5) / size``."""
+    cell = base + wp.tid()
+    i = cell // size
+    j = cell - i * size
+    n_v = (float(i) + 0.5) / float(size)
+    rough = (float(j) + 0.5) / float(size)
+    alpha = rough * rough
+    v = wp.vec3(wp.sqrt(wp.max(0.0, 1.0 - n_v * n_v)), 0.0, n_v)
+    # float64 sums: near the mirror limit A + B is 1 - O(alpha), below float32's resolution of 8192 terms
+    a = wp.float64(0.0)
+    b = wp.float64(0.0)
+    for s in range(sample_count):
+        u = lattice_point(s, sample_count)
+        h = ggx_half_from_tail(alpha, u[0] * u[0], u[1])
+        v_h = wp.dot(v, h)
+        l = h * (2.0 * v_h) - v
+        n_l = l[2]
+        n_h = h[2]
+        if n_l > 0.0 and v_h > 0.0 and n_h > 0.0:
+            g = smith_g2(alpha, n_v, n_l) * v_h / (n_h * n_v) * (2.0 * u[0])
+            if include_cosine == 0:
+                g = g / n_l
+            fc = schlick_weight(v_h)
+            a += wp.float64((1.0 - fc) * g)
+            b += wp.float64(fc * g)
+    count = wp.float64(sample_count)
+    table[i, j] = wp.vec2(float(a / count), float(b / count))

@@ -1,0 +1,735 @@
+"""Baking probe volumes with Warp: progressive passes, bricks, checkpoints, relocation, dilation.
+
+:func:`bake` traces paths from every probe of a :class:`~shprobe.grid.ProbeGrid` with the
+kernels of :mod:`shprobe.kernels.bake` and returns a :class:`~shprobe.volume.ProbeVolume`.
+
+How a bake runs
+---------------
+Probes are processed in **bricks** (contiguous index ranges). For each brick:
+
+1. *Inside test and relocation* (scenes with geometry): ``relocation_rays`` first-hit rays
+   per probe; a probe whose back-face fraction exceeds ``backface_threshold`` is inside
+   geometry and is moved through the closest back face (DDGI), at most ``max_offset`` of a
+   cell per axis, and tested again, up to ``relocation_iterations`` times. Probes still
+   inside are :attr:`~shprobe.volume.ProbeState.INVALID`: not baked, filled at the end by
+   dilation from valid neighbours (26-neighbourhood, growing one ring per round).
+2. *Passes*: each pass traces ``rays_per_pass`` stratified rays per active probe (default
+   ``rays_per_probe // 8``, at most 64)
+   (spherical Fibonacci, randomly rotated per probe and pass), each a path traced on from
+   its first hit and combined by MIS with one light sample per light type taken at the
+   probe (:mod:`shprobe.kernels.bake`), and adds the pass's SH estimate to float64 sums of estimates and their squares. The coefficient is the mean
+   over passes and its standard error ``sqrt(var_passes / passes)``. A probe stops after
+   ``ceil(rays_per_probe / rays_per_pass)`` passes (the ray budget), or earlier, once at least
+   ``min_passes`` are done, when every coefficient's standard error is at most
+   ``target_error``.
+3. With a ``checkpoint`` directory the brick's results are written there atomically;
+   ``resume=True`` reloads finished bricks (any brick size) and bakes only the rest.
+
+Every random number is keyed by (seed, probe, pass, ray, bounce) and every per-probe
+reduction runs in a fixed order, so on the CPU the result is bitwise identical whatever
+the thread count, brick size or interruption.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import warp as wp
+
+from . import conventions as cv
+from ._arrays import cpu_thread_count, resolve_device
+from ._io import atomic_path
+from .errors import InvalidArgumentError, ShprobeError, VolumeFormatError
+from .grid import ProbeGrid
+from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume, read_npz, write_npz
+
+__all__ = ["BakeSettings", "BakeProgress", "BakeInterrupted", "bake", "dilate", "sky_scene"]
+
+CHECKPOINT_FORMAT = "shprobe.bake_checkpoint"
+CHECKPOINT_VERSION = 1
+MAX_BAKE_ORDER = 8
+
+
+@dataclass(frozen=True)
+class BakeSettings:
+    """Everything that decides a bake's result (runtime options such as the device are separate)."""
+
+    rays_per_probe: int = 256
+    """Ray budget per probe; rounded up to whole passes."""
+    rays_per_pass: int | None = None
+    """Rays per probe per pass: one randomly rotated spherical Fibonacci set; None:
+    ``rays_per_probe // 8`` clamped to [1, 64] (8 passes for budgets up to 512 rays)."""
+    bounces: int = 4
+    """Most diffuse reflections per path (0: only light seen directly from the probe)."""
+    order: int = 2
+    """SH order of the coefficients (``(order+1)**2`` per channel)."""
+    seed: int = 0
+    """Seed of the counter-based random numbers (0 .. 2**32-1)."""
+    target_error: float | None = None
+    """Stop a probe once every coefficient's standard error is at most this (coefficient
+    units, W/(m^2) per the SH normalisation); None: always spend the full budget."""
+    min_passes: int = 4
+    """Passes before ``target_error`` is tested (the standard error needs a few)."""
+    russian_roulette_start: int = 3
+    """First bounce at which paths may be terminated by Russian roulette."""
+    ray_epsilon: float | None = None
+    """Ray-origin offset along the geometric normal, metres; None: 1e-4 x the size of the scene and grid."""
+    backface_threshold: float = 0.25
+    """A probe is inside geometry when more than this fraction of its first hits are back faces."""
+    relocation_rays: int = 64
+    """Rays per probe of each inside test."""
+    relocation_iterations: int = 4
+    """Most moves per probe before it is declared invalid."""
+    max_offset: float = 0.45
+    """Largest relocation per axis, as a fraction of the cell spacing."""
+    relocation_clearance: float = 0.05
+    """How far past the back face a probe is moved, as a fraction of the smallest spacing."""
+    visibility_max_distance: float | None = None
+    """Distance recorded for misses and clamp of hit distances, metres; None: 1.5 x the cell diagonal."""
+
+    def __post_init__(self):
+        def check_int(name, lo, hi=None):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise InvalidArgumentError(name, f"must be an integer, got {v!r}")
+            if v < lo or (hi is not None and v > hi):
+                raise InvalidArgumentError(name, f"must lie in [{lo}, {hi if hi is not None else 'inf'}], got {v}")
+            object.__setattr__(self, name, int(v))
+
+        check_int("rays_per_probe", 1)
+        if self.rays_per_pass is not None:
+            check_int("rays_per_pass", 1, 1 << 20)
+        check_int("bounces", 0, 1024)
+        check_int("order", 0, MAX_BAKE_ORDER)
+        check_int("seed", 0, 2**32 - 1)
+        check_int("min_passes", 2)
+        check_int("russian_roulette_start", 1)
+        check_int("relocation_rays", 1, 1 << 16)
+        check_int("relocation_iterations", 0, 64)
+        for name, lo, hi in (
+            ("backface_threshold", 0.0, 1.0),
+            ("max_offset", 0.0, 0.5),
+            ("relocation_clearance", 0.0, 0.5),
+        ):
+            v = float(getattr(self, name))
+            if not lo <= v <= hi:
+                raise InvalidArgumentError(name, f"must lie in [{lo}, {hi}], got {v}")
+            object.__setattr__(self, name, v)
+        for name in ("target_error", "ray_epsilon", "visibility_max_distance"):
+            v = getattr(self, name)
+            if v is not None:
+                v = float(v)
+                if not math.isfinite(v) or v <= 0.0:
+                    raise InvalidArgumentError(name, f"must be positive, got {v}")
+                object.__setattr__(self, name, v)
+        if self.pass_count < 2:
+            raise InvalidArgumentError(
+                "rays_per_probe",
+                f"must allow at least 2 passes of {self.pass_rays} rays (for a standard error), got {self.rays_per_probe}",
+            )
+
+    @property
+    def pass_rays(self) -> int:
+        """Rays per probe per pass: ``rays_per_pass``, or its default for ``rays_per_probe``."""
+        if self.rays_per_pass is not None:
+            return int(self.rays_per_pass)
+        return int(min(64, max(1, self.rays_per_probe // 8)))
+
+    @property
+    def pass_count(self) -> int:
+        """Most passes per probe: ``ceil(rays_per_probe / pass_rays)``."""
+        return -(-self.rays_per_probe // self.pass_rays)
+
+    @property
+    def coeff_count(self) -> int:
+        return cv.coeff_count(self.order)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "BakeSettings":
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+@dataclass(frozen=True)
+class BakeProgress:
+    """What a progress callback receives, after every pass of every brick."""
+
+    probes_done: float
+    """Probes finished, counting the current brick's share by passes done (fractional)."""
+    probe_count: int
+    bricks_done: int
+    brick_count: int
+    rays_traced: int
+    """Probe rays traced so far in this call (not counting resumed bricks)."""
+    segments_traced: int
+    """Every ray segment traced so far in this call: probe rays, bounces and shadow rays."""
+    elapsed_s: float
+    """Seconds since the bake started."""
+
+
+class BakeInterrupted(ShprobeError):
+    """Raised by :func:`bake` when ``stop_after_bricks`` bricks are done (resume from the checkpoint)."""
+
+
+# --------------------------------------------------------------------------------------
+# scenes
+
+
+def sky_scene(environment=None, sun=None):
+    """A scene of only an environment and/or a sun, baked without any geometry.
+
+    :class:`~shprobe.scene.Scene` requires a triangle (``wp.Mesh`` cannot be empty), so
+    this holds one tiny placeholder triangle and is marked ``metadata["sky_only"]``: the
+    bake then never intersects it.
+    """
+    from .scene import Material, Scene
+
+    if environment is None and sun is None:
+        raise InvalidArgumentError("environment", "a sky scene needs an environment or a sun")
+    tri = np.array([[0.0, -1e6, 0.0], [1e-6, -1e6, 0.0], [0.0, -1e6, 1e-6]], dtype=np.float32)
+    return Scene(
+        tri,
+        np.array([[0, 1, 2]]),
+        np.array([0]),
+        [Material(base_color=(0.0, 0.0, 0.0), name="placeholder")],
+        environment=environment,
+        sun=sun,
+        name="sky",
+        metadata={"sky_only": True},
+    )
+
+
+def _as_scene(scene):
+    from .scene import EnvironmentLight, Scene
+
+    if isinstance(scene, EnvironmentLight):
+        return sky_scene(scene)
+    if not isinstance(scene, Scene):
+        raise InvalidArgumentError("scene", f"must be a shprobe Scene or EnvironmentLight, got {type(scene).__name__}")
+    return scene
+
+
+def _has_geometry(scene) -> bool:
+    return not bool(scene.metadata.get("sky_only", False))
+
+
+def _fingerprint(scene) -> str:
+    fp = getattr(scene, "fingerprint", None)
+    if callable(fp):
+        return str(fp())
+    from .volume import fingerprint_arrays
+
+    return fingerprint_arrays([np.asarray(scene.positions), np.asarray(scene.indices), np.asarray(scene.material_ids)])
+
+
+# --------------------------------------------------------------------------------------
+# checkpoints
+
+
+class _Checkpoint:
+    """A directory of finished bricks: ``manifest.json`` plus ``brick_<start>_<stop>.npz`` files."""
+
+    FIELDS = ("coefficients", "standard_error", "sample_count", "state", "offsets", "backface_fraction",
+              "visibility", "segments", "passes")
+
+    def __init__(self, path: Path, manifest: dict):
+        self.path = Path(path)
+        self.manifest = manifest
+
+    @classmethod
+    def open(cls, path, manifest: dict, *, resume: bool) -> tuple["_Checkpoint", list[tuple[int, int, dict]]]:
+        path = Path(path)
+        mpath = path / "manifest.json"
+        bricks: list[tuple[int, int, dict]] = []
+        if resume and mpath.is_file():
+            try:
+                old = json.loads(mpath.read_text())
+            except (OSError, ValueError) as exc:
+                raise VolumeFormatError(mpath, f"unreadable checkpoint manifest ({exc})") from None
+            for key in ("format", "format_version", "settings", "grid", "scene_fingerprint"):
+                if old.get(key) != manifest.get(key):
+                    raise VolumeFormatError(
+                        mpath, f"checkpoint was written for a different bake ({key} differs); remove it or drop --resume"
+                    )
+            for f in sorted(path.glob("brick_*.npz")):
+                arrays, meta = read_npz(f, expect_format=CHECKPOINT_FORMAT, expect_version=CHECKPOINT_VERSION)
+                start, stop = int(meta["start"]), int(meta["stop"])
+                n = stop - start
+                for name in cls.FIELDS:
+                    if name not in arrays or arrays[name].shape[:1] != (n,):
+                        raise VolumeFormatError(f, f"brick array {name!r} missing or of the wrong length")
+                bricks.append((start, stop, arrays))
+        else:
+            cls._clear(path)
+        path.mkdir(parents=True, exist_ok=True)
+        with atomic_path(mpath) as tmp:
+            tmp.write_text(json.dumps(manifest, sort_keys=True, indent=1))
+        return cls(path, manifest), bricks
+
+    def write_brick(self, start: int, stop: int, arrays: dict) -> None:
+        meta = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, "start": start, "stop": stop}
+        write_npz(self.path / f"brick_{start:010d}_{stop:010d}.npz", arrays, meta, compress=False)
+
+    @staticmethod
+    def _clear(path: Path) -> None:
+        """Delete an earlier checkpoint's files at ``path``; refuse to touch anything else."""
+        if not path.exists():
+            return
+        if not path.is_dir():
+            raise InvalidArgumentError("checkpoint", f"{path} exists and is not a directory")
+        ours = [path / "manifest.json", *path.glob("brick_*.npz")]
+        others = [p for p in path.iterdir() if p not in ours and not p.name.startswith(".")]
+        if others:
+            raise InvalidArgumentError(
+                "checkpoint", f"{path} holds files that are not a shprobe bake checkpoint (e.g. {others[0].name})"
+            )
+        for p in ours:
+            p.unlink(missing_ok=True)
+
+    def remove(self) -> None:
+        """Delete the checkpoint's files and, if then empty, its directory."""
+        self._clear(self.path)
+        try:
+            self.path.rmdir()
+        except OSError:
+            pass
+
+
+# --------------------------------------------------------------------------------------
+# dilation
+
+
+def dilate(grid: ProbeGrid, filled: np.ndarray, fields: dict[str, np.ndarray]) -> np.ndarray:
+    """Fill probes where ``filled`` is False from filled neighbours, ring by ring, in place.
+
+    Each round, every unfilled probe with at least one filled probe among its 26 lattice
+    neighbours takes their mean (of every array in ``fields``, each ``[probe_count, ...]``)
+    and counts as filled from the next round on. Returns the updated ``filled`` mask
+    (still False only where no probe was ever filled).
+    """
+    nx, ny, nz = grid.resolution
+    filled = filled.copy().reshape(nz, ny, nx)
+    views = {k: v.reshape(nz, ny, nx, -1) for k, v in fields.items()}
+    offsets = [(dz, dy, dx) for dz in (-1, 0, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dz, dy, dx) != (0, 0, 0)]
+
+    def shifted(a: np.ndarray, dz: int, dy: int, dx: int, fill) -> np.ndarray:
+        # out[z, y, x] = a[z + dz, y + dy, x + dx] where inside the grid
+        out = np.full_like(a, fill)
+        zs = slice(max(0, -dz), nz - max(0, dz))
+        ys = slice(max(0, -dy), ny - max(0, dy))
+        xs = slice(max(0, -dx), nx - max(0, dx))
+        zt = slice(max(0, dz), nz - max(0, -dz))
+        yt = slice(max(0, dy), ny - max(0, -dy))
+        xt = slice(max(0, dx), nx - max(0, -dx))
+        out[zs, ys, xs] = a[zt, yt, xt]
+        return out
+
+    while not filled.all():
+        count = np.zeros(filled.shape, dtype=np.int64)
+        sums = {k: np.zeros(v.shape, dtype=np.float64) for k, v in views.items()}
+        for dz, dy, dx in offsets:
+            nb = shifted(filled, dz, dy, dx, False)
+            count += nb
+            for k, v in views.items():
+                sums[k] += np.where(nb[..., None], shifted(v, dz, dy, dx, 0).astype(np.float64), 0.0)
+        grow = (~filled) & (count > 0)
+        if not grow.any():
+            break
+        for k, v in views.items():
+            v[grow] = (sums[k][grow] / count[grow][:, None]).astype(v.dtype)
+        filled = filled | grow
+    return filled.reshape(-1)
+
+
+# --------------------------------------------------------------------------------------
+# the bake
+
+
+class _Baker:
+    """One bake's device state: the scene on the device, the kernels and the brick loop."""
+
+    def __init__(self, scene, grid: ProbeGrid, settings: BakeSettings, device, threads: int | None,
+                 bvh_constructor: str, leaf_size: int | None):
+        from .kernels import bake as kb
+
+        self.kb = kb
+        self.scene = scene
+        self.grid = grid
+        self.s = settings
+        self.device = device
+        self.threads = None if device.is_cuda else cpu_thread_count(threads)
+        self.has_geometry = _has_geometry(scene)
+        self.warp_scene = scene.to_warp(device, bvh_constructor=bvh_constructor, leaf_size=leaf_size)
+        self.trace = kb.trace_kernel(self.has_geometry)
+        self.accumulate = kb.accumulate_kernel(settings.order)
+        lo, hi = scene.bounds if self.has_geometry else (grid.positions().min(0), grid.positions().max(0))
+        glo, ghi = grid.positions().min(0), grid.positions().max(0)
+        size = float(np.linalg.norm(np.maximum(hi, ghi) - np.minimum(lo, glo)))
+        self.ray_epsilon = settings.ray_epsilon or 1e-4 * max(size, grid.cell_diagonal, 1e-3)
+        self.max_distance = settings.visibility_max_distance or 1.5 * grid.cell_diagonal
+        self.rotation = wp.mat33(*grid.rotation.astype(np.float32).reshape(-1))
+        self.rays_traced = 0
+        self.segments_traced = 0
+        self.segments_live = 0
+        self.live_stats = False
+        self.pool = ThreadPoolExecutor(max_workers=self.threads) if (self.threads or 1) > 1 else None
+
+    #: CPU launches are cut into this many chunks per thread, so uneven paths balance out.
+    CHUNKS_PER_THREAD = 4
+
+    def _launch(self, kernel, dim: int, inputs: list, outputs: list, min_chunk: int) -> None:
+        """Launch a ``base``-first 1-D kernel; on the CPU split over the bake's thread pool.
+
+        Like :func:`shprobe._arrays.launch_split` (each index computes the same values
+        whatever the split) but with one pool for the whole bake and a few chunks per
+        thread, since per-ray path lengths vary.
+        """
+        if dim <= 0:
+            return
+        chunks = 1
+        if self.pool is not None:
+            chunks = min(self.threads * self.CHUNKS_PER_THREAD, dim // max(1, min_chunk))
+        if chunks <= 1:
+            wp.launch(kernel, dim=dim, inputs=[0, *inputs], outputs=outputs, device=self.device)
+            return
+        wp.load_module(kernel.module, device=self.device)  # compile before fanning out
+        bounds = np.linspace(0, dim, chunks + 1).astype(np.int64)
+
+        def run(k: int) -> None:
+            lo, hi = int(bounds[k]), int(bounds[k + 1])
+            if hi > lo:
+                wp.launch(kernel, dim=hi - lo, inputs=[lo, *inputs], outputs=outputs, device=self.device)
+
+        list(self.pool.map(run, range(chunks)))
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True)
+            self.pool = None
+
+    def _arr(self, a, dtype):
+        return wp.array(np.ascontiguousarray(a), dtype=dtype, device=self.device)
+
+    def _relocate(self, start: int, lattice: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Offsets ``[n, 3]``, states ``[n]`` and classification back-face fractions ``[n]`` of one brick."""
+        s, kb = self.s, self.kb
+        n = lattice.shape[0]
+        offsets = np.zeros((n, 3), dtype=np.float32)
+        states = np.full(n, ProbeState.VALID, dtype=np.uint8)
+        fraction = np.zeros(n, dtype=np.float32)
+        if not self.has_geometry:
+            return offsets, states, fraction
+        rays = s.relocation_rays
+        clearance = s.relocation_clearance * float(self.grid.spacing.min())
+        max_offset = wp.vec3(*(s.max_offset * self.grid.spacing).astype(np.float32))
+        offsets_d = self._arr(offsets, wp.vec3)
+        inside_d = wp.zeros(n, dtype=wp.int32, device=self.device)
+        fraction_d = wp.zeros(n, dtype=float, device=self.device)
+        active = np.arange(n, dtype=np.int32)
+        was_inside = np.zeros(n, dtype=bool)
+        still_inside = np.zeros(n, dtype=bool)
+        for it in range(s.relocation_iterations + 1):
+            a = active.size
+            positions = self._arr((lattice + offsets_d.numpy()).astype(np.float32), wp.vec3)
+            slots = self._arr(active, wp.int32)
+            dirs = wp.empty(a * rays, dtype=wp.vec3, device=self.device)
+            dist = wp.empty(a * rays, dtype=float, device=self.device)
+            back = wp.empty(a * rays, dtype=wp.int32, device=self.device)
+            self._launch(kb.classify_kernel, a * rays,
+                         [self.warp_scene.data, positions, slots, start, s.seed, kb.CLASSIFY_PASS_BASE + it, rays],
+                         [dirs, dist, back], min_chunk=256)
+            # the last round only tests: a zero max offset forbids moves
+            limit = max_offset if it < s.relocation_iterations else wp.vec3(-1.0, -1.0, -1.0)
+            self._launch(kb.relocate_kernel, a,
+                         [slots, rays, dirs, dist, back, float(s.backface_threshold), float(clearance), limit, self.rotation],
+                         [offsets_d, inside_d, fraction_d], min_chunk=64)
+            inside = inside_d.numpy()[active].astype(bool)
+            still_inside[active] = inside
+            was_inside[active] |= inside
+            active = active[inside]
+            if active.size == 0:
+                break
+        offsets = offsets_d.numpy()
+        moved = np.any(offsets != 0.0, axis=1)
+        states[was_inside & moved] = ProbeState.RELOCATED
+        states[still_inside] = ProbeState.INVALID
+        offsets[still_inside] = 0.0  # filled by dilation at its lattice point
+        return offsets, states, fraction_d.numpy()
+
+    def brick(self, start: int, stop: int, report: Callable[[float], None]) -> dict:
+        """Bake probes ``start .. stop-1``: the per-probe result arrays of the brick."""
+        s, kb, dev = self.s, self.kb, self.device
+        n = stop - start
+        nc = s.coeff_count
+        lattice = self.grid.positions(np.arange(start, stop)).astype(np.float64)
+        offsets, states, class_fraction = self._relocate(start, lattice)
+        positions = self._arr((lattice + offsets).astype(np.float32), wp.vec3)
+
+        coeff_sum = wp.zeros((n, nc, 3), dtype=wp.float64, device=dev)
+        coeff_sq = wp.zeros((n, nc, 3), dtype=wp.float64, device=dev)
+        vis_sum = wp.zeros((n, cv.coeff_count(VISIBILITY_ORDER), 2), dtype=wp.float64, device=dev)
+        back_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        pass_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        seg_count = wp.zeros(n, dtype=wp.int64, device=dev)
+        rays = s.pass_rays
+        active = np.nonzero(states != ProbeState.INVALID)[0].astype(np.int32)
+        buf_cap = 0
+        weight = float(4.0 * np.pi / rays)
+        for k in range(s.pass_count):
+            a = active.size
+            if a == 0:
+                break
+            if a * rays > buf_cap:
+                buf_cap = a * rays
+                dirs = wp.empty(buf_cap, dtype=wp.vec3, device=dev)
+                rad = wp.empty(buf_cap, dtype=wp.vec3, device=dev)
+                dist = wp.empty(buf_cap, dtype=float, device=dev)
+                back = wp.empty(buf_cap, dtype=wp.int32, device=dev)
+                segs = wp.empty(buf_cap, dtype=wp.int32, device=dev)
+                light_dirs = wp.empty(3 * buf_cap, dtype=wp.vec3, device=dev)
+                light_vals = wp.empty(3 * buf_cap, dtype=wp.vec3, device=dev)
+            slots = self._arr(active, wp.int32)
+            self._launch(self.trace, a * rays,
+                         [self.warp_scene.data, positions, slots, start, self.rotation, s.seed, k, rays, s.bounces,
+                          s.russian_roulette_start, float(self.ray_epsilon), float(self.max_distance)],
+                         [dirs, rad, dist, back, segs, light_dirs, light_vals], min_chunk=64)
+            self._launch(self.accumulate, a,
+                         [slots, rays, weight, 1.0 / rays, dirs, rad, dist, back, segs, light_dirs, light_vals],
+                         [coeff_sum, coeff_sq, vis_sum, back_count, pass_count, seg_count], min_chunk=8)
+            self.rays_traced += a * rays
+            if self.live_stats:
+                self.segments_live = self.segments_traced + int(seg_count.numpy().sum())
+            if s.target_error is not None and k + 1 >= s.min_passes and k + 1 < s.pass_count:
+                err = _stderr(coeff_sum.numpy()[active], coeff_sq.numpy()[active], k + 1)
+                active = active[err.reshape(a, -1).max(axis=1) > s.target_error]
+            report((k + 1) / s.pass_count)
+
+        passes = pass_count.numpy().astype(np.int64)
+        csum, csq = coeff_sum.numpy(), coeff_sq.numpy()
+        safe = np.maximum(passes, 1)[:, None, None]
+        mean = csum / safe
+        stderr = np.zeros_like(mean)
+        baked = passes > 0
+        if baked.any():
+            stderr[baked] = _stderr(csum[baked], csq[baked], passes[baked][:, None, None])
+        visibility = vis_sum.numpy() / safe
+        ray_count = passes * rays
+        backface = np.where(baked, back_count.numpy() / np.maximum(ray_count, 1), class_fraction)
+        segments = seg_count.numpy()
+        self.segments_traced += int(segments.sum())
+        self.segments_live = self.segments_traced
+        return {
+            "coefficients": mean.astype(np.float32),
+            "standard_error": stderr.astype(np.float32),
+            "sample_count": ray_count.astype(np.int64),
+            "state": states,
+            "offsets": offsets.astype(np.float32),
+            "backface_fraction": backface.astype(np.float32),
+            "visibility": visibility.astype(np.float32),
+            "segments": segments.astype(np.int64),
+            "passes": passes.astype(np.int32),
+        }
+
+
+def _stderr(csum: np.ndarray, csq: np.ndarray, passes) -> np.ndarray:
+    """Standard error of the mean of ``passes`` pass estimates from their sum and sum of squares."""
+    n = np.asarray(passes, dtype=np.float64)
+    mean = csum / n
+    var = np.maximum(csq - n * mean * mean, 0.0) / np.maximum(n - 1.0, 1.0)
+    return np.sqrt(var / n)
+
+
+def _default_brick_size(probe_count: int, device) -> int:
+    if device.is_cuda:
+        return max(65536, -(-probe_count // 16))
+    return int(min(max(64, -(-probe_count // 16)), max(4096, -(-probe_count // 256))))
+
+
+def bake(
+    scene,
+    grid: ProbeGrid,
+    *,
+    rays_per_probe: int | None = None,
+    bounces: int | None = None,
+    order: int | None = None,
+    seed: int | None = None,
+    target_error: float | None = None,
+    settings: BakeSettings | None = None,
+    device: Any = "cpu",
+    threads: int | None = None,
+    brick_size: int | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    keep_checkpoint: bool = False,
+    progress: Callable[[BakeProgress], None] | None = None,
+    stop_after_bricks: int | None = None,
+    bvh_constructor: str | None = None,
+    leaf_size: int | None = None,
+    **setting_overrides,
+) -> ProbeVolume:
+    """Bake a probe volume of ``scene`` on ``grid``.
+
+    ``scene`` is a :class:`~shprobe.scene.Scene` (or an
+    :class:`~shprobe.scene.EnvironmentLight` for a sky-only bake, see :func:`sky_scene`).
+    Result-affecting options come from ``settings`` (a :class:`BakeSettings`) with the
+    keywords ``rays_per_probe``, ``bounces``, ``order``, ``seed``, ``target_error`` and any
+    other :class:`BakeSettings` field given here overriding it. Runtime options:
+    ``device`` ("cpu", "cuda", ...), ``threads`` (CPU launch threads, default every core),
+    ``brick_size`` (probes per brick), ``checkpoint`` (a directory for finished bricks),
+    ``resume`` (reuse the bricks found there), ``keep_checkpoint`` (else it is removed when
+    the bake completes), ``progress`` (called with a :class:`BakeProgress` after every pass;
+    an exception raised there aborts the bake, finished bricks stay in the checkpoint),
+    ``stop_after_bricks`` (raise :class:`BakeInterrupted` after baking that many bricks),
+    ``bvh_constructor``/``leaf_size`` (``wp.Mesh`` BVH options; default "sah" on CPU,
+    "lbvh" on CUDA). Returns a :class:`~shprobe.volume.ProbeVolume`.
+    """
+    if not isinstance(grid, ProbeGrid):
+        raise InvalidArgumentError("grid", f"must be a ProbeGrid, got {type(grid).__name__}")
+    scene = _as_scene(scene)
+    base = settings if settings is not None else BakeSettings()
+    if not isinstance(base, BakeSettings):
+        raise InvalidArgumentError("settings", f"must be a BakeSettings, got {type(base).__name__}")
+    overrides = {k: v for k, v in dict(rays_per_probe=rays_per_probe, bounces=bounces, order=order, seed=seed,
+                                       target_error=target_error).items() if v is not None}
+    names = {f.name for f in dataclasses.fields(BakeSettings)}
+    for k in setting_overrides:
+        if k not in names:
+            raise InvalidArgumentError(k, "is not a bake option")
+    overrides.update(setting_overrides)
+    s = dataclasses.replace(base, **overrides) if overrides else base
+    dev = resolve_device(device)
+    if bvh_constructor is None:
+        bvh_constructor = "lbvh" if dev.is_cuda else "sah"
+    n = grid.probe_count
+    if brick_size is None:
+        brick_size = _default_brick_size(n, dev)
+    if isinstance(brick_size, bool) or int(brick_size) < 1:
+        raise InvalidArgumentError("brick_size", f"must be a positive integer, got {brick_size}")
+    brick_size = int(brick_size)
+    if stop_after_bricks is not None and int(stop_after_bricks) < 0:
+        raise InvalidArgumentError("stop_after_bricks", f"must be non-negative, got {stop_after_bricks}")
+
+    fingerprint = _fingerprint(scene)
+    manifest = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_VERSION,
+        "settings": s.to_dict(),
+        "grid": grid.to_dict(),
+        "scene_fingerprint": fingerprint,
+    }
+    if resume and checkpoint is None:
+        raise InvalidArgumentError("resume", "needs a checkpoint directory")
+    ckpt, done_bricks = (None, [])
+    if checkpoint is not None:
+        ckpt, done_bricks = _Checkpoint.open(checkpoint, json.loads(json.dumps(manifest)), resume=resume)
+
+    t0 = time.perf_counter()
+    baker = _Baker(scene, grid, s, dev, threads, bvh_constructor, leaf_size)
+    baker.live_stats = progress is not None
+    nc = s.coeff_count
+    out = {
+        "coefficients": np.zeros((n, nc, 3), np.float32),
+        "standard_error": np.zeros((n, nc, 3), np.float32),
+        "sample_count": np.zeros(n, np.int64),
+        "state": np.zeros(n, np.uint8),
+        "offsets": np.zeros((n, 3), np.float32),
+        "backface_fraction": np.zeros(n, np.float32),
+        "visibility": np.zeros((n, cv.coeff_count(VISIBILITY_ORDER), 2), np.float32),
+        "segments": np.zeros(n, np.int64),
+        "passes": np.zeros(n, np.int32),
+    }
+    done = np.zeros(n, dtype=bool)
+    for start, stop, arrays in done_bricks:
+        if stop > n or start < 0 or stop <= start:
+            raise VolumeFormatError(checkpoint, f"brick {start}..{stop} outside the grid's {n} probes")
+        for k in out:
+            out[k][start:stop] = arrays[k]
+        done[start:stop] = True
+
+    # bricks over the probes not yet done
+    todo: list[tuple[int, int]] = []
+    idx = np.nonzero(~done)[0]
+    if idx.size:
+        breaks = np.nonzero(np.diff(idx) != 1)[0] + 1
+        for run in np.split(idx, breaks):
+            for b in range(int(run[0]), int(run[-1]) + 1, brick_size):
+                todo.append((b, min(b + brick_size, int(run[-1]) + 1)))
+    resumed = int(done.sum())
+    brick_count = len(todo)
+    finished_probes = float(resumed)
+
+    try:
+        for bi, (start, stop) in enumerate(todo):
+            if stop_after_bricks is not None and bi >= int(stop_after_bricks):
+                raise BakeInterrupted(f"stopped after {bi} brick(s) as asked; resume from the checkpoint")
+
+            def report(fraction: float, bi=bi, start=start, stop=stop) -> None:
+                if progress is not None:
+                    progress(BakeProgress(
+                        probes_done=finished_probes + fraction * (stop - start),
+                        probe_count=n,
+                        bricks_done=bi,
+                        brick_count=brick_count,
+                        rays_traced=baker.rays_traced,
+                        segments_traced=baker.segments_live,
+                        elapsed_s=time.perf_counter() - t0,
+                    ))
+
+            result = baker.brick(start, stop, report)
+            for k in out:
+                out[k][start:stop] = result[k]
+            if ckpt is not None:
+                ckpt.write_brick(start, stop, result)
+            finished_probes += stop - start
+            report(0.0, bi=bi + 1, start=stop, stop=stop)
+    finally:
+        baker.close()
+
+    valid = out["state"] != ProbeState.INVALID
+    if not valid.all():
+        filled = dilate(grid, valid, {k: out[k] for k in ("coefficients", "standard_error", "visibility")})
+        if not filled.all():
+            # no valid probe anywhere to fill from: leave zeros, the state says INVALID
+            pass
+    elapsed = time.perf_counter() - t0
+    volume = ProbeVolume(
+        grid=grid,
+        order=s.order,
+        coefficients=out["coefficients"],
+        standard_error=out["standard_error"],
+        sample_count=out["sample_count"],
+        state=out["state"],
+        offsets=out["offsets"],
+        backface_fraction=out["backface_fraction"],
+        visibility=out["visibility"],
+        visibility_max_distance=baker.max_distance,
+        settings=s.to_dict(),
+        scene_fingerprint=fingerprint,
+        metadata={
+            "scene_name": getattr(scene, "name", ""),
+            "device": str(dev),
+            "ray_epsilon": baker.ray_epsilon,
+            "pass_rays": s.pass_rays,
+            "pass_count": s.pass_count,
+            "segments_traced": int(out["segments"].sum()),
+            "rays_traced": int(out["sample_count"].sum()),
+            "bake_seconds_this_run": elapsed,
+            "resumed_probes": resumed,
+            "sky_only": not baker.has_geometry,
+        },
+    )
+    if ckpt is not None and not keep_checkpoint:
+        ckpt.remove()
+    return volume

@@ -1,0 +1,130 @@
+"""``shprobe bake``: bake an SH probe volume of a scene with Warp and write it as ``.npz``.
+
+Finished bricks go to ``OUT.partial/`` as the bake runs; ``--resume`` continues an
+interrupted bake from there (the result is the same as an uninterrupted bake), and the
+directory is removed when the volume is written.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+#: Probes along the longest axis of the scene when neither --spacing nor --resolution is given.
+DEFAULT_PROBES_LONGEST_AXIS = 8
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "bake",
+        help="bake an SH probe volume (Warp path tracing) into OUT.npz",
+        description="Bake spherical-harmonic light probes on a grid fitted to the scene's bounds.",
+    )
+    p.add_argument("scene", metavar="SCENE", help="a built-in scene name (see `shprobe scene list`) or a scene file")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="the probe volume to write")
+    grid = p.add_mutually_exclusive_group()
+    grid.add_argument("--spacing", type=float, metavar="S", help="probe spacing, metres")
+    grid.add_argument("--resolution", type=int, nargs=3, metavar=("X", "Y", "Z"), help="probe count per axis")
+    p.add_argument("--margin", type=float, default=0.0, metavar="M",
+                   help="grow (or, negative, shrink) the scene bounds by M metres before fitting (default 0)")
+    p.add_argument("--rays", type=int, default=256, metavar="N", help="ray budget per probe (default 256)")
+    p.add_argument("--rays-per-pass", type=int, default=None, metavar="N",
+                   help="rays per probe per pass (default: --rays / 8, at most 64)")
+    p.add_argument("--bounces", type=int, default=4, metavar="B", help="most diffuse bounces per path (default 4)")
+    p.add_argument("--order", type=int, default=2, metavar="L", help="SH order (default 2: 9 coefficients)")
+    p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device (default cpu)")
+    p.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
+    p.add_argument("--target-error", type=float, default=None, metavar="E",
+                   help="stop a probe once every coefficient's standard error is at most E")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted bake from OUT.partial/")
+    p.add_argument("--threads", type=int, default=None, metavar="T", help="CPU threads (default: every core)")
+    p.add_argument("--brick-size", type=int, default=None, metavar="P", help="probes per checkpointed brick")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def checkpoint_dir(output) -> Path:
+    out = Path(output)
+    return out.with_name(out.name + ".partial")
+
+
+def run(args) -> int:
+    from shprobe._arrays import resolve_device
+    from shprobe.bake import bake
+    from shprobe.errors import InvalidArgumentError
+    from shprobe.grid import ProbeGrid
+    from shprobe.scenes import resolve
+
+    device = resolve_device(args.device)  # a missing device fails before anything starts
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = resolve(args.scene)
+    for w in caught:
+        print(f"warning: {w.message}")
+    if args.spacing is not None:
+        grid = ProbeGrid.fit(scene, spacing=args.spacing, margin=args.margin)
+    elif args.resolution is not None:
+        grid = ProbeGrid.fit(scene, resolution=tuple(args.resolution), margin=args.margin)
+    else:
+        lo, hi = scene.bounds
+        longest = float(np.max(hi - lo + 2.0 * args.margin))
+        if not longest > 0.0:
+            raise InvalidArgumentError("margin", "leaves an empty box")
+        grid = ProbeGrid.fit(scene, spacing=longest / DEFAULT_PROBES_LONGEST_AXIS, margin=args.margin)
+    ckpt = checkpoint_dir(args.output)
+    if args.resume and not (ckpt / "manifest.json").is_file():
+        raise InvalidArgumentError("--resume", f"no interrupted bake to resume at {ckpt}")
+
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=grid.probe_count, unit="probe", desc=f"bake {scene.name or args.scene}", dynamic_ncols=True,
+                   bar_format="{l_bar}{bar}| {n:.0f}/{total} probes [{elapsed}<{remaining}{postfix}]")
+
+    def progress(p) -> None:
+        if bar is None:
+            return
+        bar.n = min(float(p.probes_done), float(p.probe_count))
+        rate = p.segments_traced / p.elapsed_s if p.elapsed_s > 0 else 0.0
+        bar.set_postfix_str(f"{rate / 1e6:.2f} M rays/s", refresh=False)
+        bar.refresh()
+
+    t0 = time.perf_counter()
+    try:
+        volume = bake(
+            scene,
+            grid,
+            rays_per_probe=args.rays,
+            rays_per_pass=args.rays_per_pass,
+            bounces=args.bounces,
+            order=args.order,
+            seed=args.seed,
+            target_error=args.target_error,
+            device=device,
+            threads=args.threads,
+            brick_size=args.brick_size,
+            checkpoint=ckpt,
+            resume=args.resume,
+            keep_checkpoint=True,
+            progress=progress,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    path = volume.save(args.output)
+    import shutil
+
+    shutil.rmtree(ckpt, ignore_errors=True)
+    seconds = time.perf_counter() - t0
+    states = np.bincount(volume.state, minlength=3)
+    meta = volume.metadata
+    print(
+        f"wrote {path}: {volume.probe_count} probes {grid.resolution}, order {volume.order}, "
+        f"{int(volume.sample_count.max())} rays/probe, {states[1]} relocated, {states[2]} invalid (dilated); "
+        f"{meta['segments_traced'] / max(seconds, 1e-9) / 1e6:.2f} M rays/s, {seconds:.1f} s"
+    )
+    return 0

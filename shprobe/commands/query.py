@@ -1,0 +1,79 @@
+"""``shprobe query``: irradiance of a baked probe volume at points read from ``.npy`` files.
+
+Reads ``--points`` and ``--normals`` (``[N, 3]`` arrays, optional ``--view-dirs``), blends
+the volume's probes as :func:`shprobe.query.irradiance` does and writes ``[N, 3]`` float32
+irradiance (W/m^2) to ``-o`` atomically: on any error nothing is written.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "query",
+        help="irradiance of a probe volume at points (.npy in, .npy out)",
+        description="Blend a baked probe volume's SH at points facing normals and write the irradiance.",
+    )
+    p.add_argument("volume", metavar="VOLUME", help="a baked probe volume (.npz)")
+    p.add_argument("--points", required=True, metavar="P.npy", help="[N, 3] world positions, metres")
+    p.add_argument("--normals", required=True, metavar="N.npy", help="[N, 3] surface normals (need not be unit)")
+    p.add_argument("--view-dirs", metavar="V.npy", help="[N, 3] directions towards the viewer (enables the view bias)")
+    p.add_argument("-o", "--output", required=True, metavar="E.npy", help="[N, 3] float32 irradiance, W/m^2")
+    p.add_argument("--normal-bias", type=float, default=None, metavar="M", help="normal bias, metres")
+    p.add_argument("--view-bias", type=float, default=None, metavar="M", help="view bias, metres")
+    p.add_argument("--no-validity", action="store_true", help="blend invalid probes too")
+    p.add_argument("--no-backface", action="store_true", help="no back-face weighting")
+    p.add_argument("--no-visibility", action="store_true", help="no Chebyshev visibility weighting")
+    p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device (default cpu)")
+    p.add_argument("--threads", type=int, default=None, metavar="T", help="CPU threads (default: every core)")
+    p.set_defaults(func=run)
+
+
+def _load_npy(path: str, option: str) -> np.ndarray:
+    from shprobe.errors import ShprobeFileError
+
+    p = Path(path)
+    if not p.is_file():
+        raise ShprobeFileError(p, f"no such file (given to {option})")
+    try:
+        a = np.load(p, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise ShprobeFileError(p, f"not a readable .npy array ({exc})") from None
+    if not isinstance(a, np.ndarray):
+        raise ShprobeFileError(p, "holds several arrays (.npz); give a single-array .npy")
+    return a
+
+
+def run(args) -> int:
+    from shprobe import query
+    from shprobe._io import atomic_path
+    from shprobe.errors import InvalidArgumentError
+    from shprobe.volume import ProbeVolume
+
+    volume = ProbeVolume.load(args.volume)
+    arrays = {}
+    for option, attr in (("--points", "points"), ("--normals", "normals"), ("--view-dirs", "view_dirs")):
+        path = getattr(args, attr)
+        arrays[attr] = None if path is None else _load_npy(path, option)
+    try:
+        e = query.irradiance(
+            volume, arrays["points"], arrays["normals"], view_dirs=arrays["view_dirs"],
+            normal_bias=args.normal_bias, view_bias=args.view_bias, validity=not args.no_validity,
+            backface=not args.no_backface, visibility=not args.no_visibility, device=args.device,
+            threads=args.threads,
+        )
+    except InvalidArgumentError as exc:
+        option = {"points": "--points", "normals": "--normals", "view_dirs": "--view-dirs"}.get(exc.argument)
+        if option is None:
+            raise
+        raise InvalidArgumentError(f"{option} {getattr(args, exc.argument)}", exc.problem) from None
+    out = Path(args.output)
+    with atomic_path(out, suffix=".npy") as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, np.asarray(e, dtype=np.float32))
+    print(f"{out}: {e.shape[0]} points, mean irradiance {np.round(np.asarray(e).mean(axis=0), 4).tolist()} W/m^2")
+    return 0

@@ -1,0 +1,119 @@
+"""``shprobe validate``: measure a probe volume against the Embree reference in its scene.
+
+Without ``--volume`` the volume is baked first (``--spacing``, ``--rays``, ``--order``,
+``--bounces``, ``--seed``, ``--device``); the convergence and encoding studies bake further
+volumes like it. ``--report DIR`` writes ``report.md``, ``metrics.json`` and figures;
+``--quick`` uses small sizes (seconds, noisy figures).
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+import time
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "validate",
+        help="validate a probe volume against the Embree reference (metrics, report)",
+        description="Compare a probe volume's irradiance (and glossy shading) with the Embree path tracer at "
+        "seeded points of SCENE; optionally write a report with figures.",
+    )
+    p.add_argument("scene", metavar="SCENE", help="a built-in scene name (see `shprobe scene list`) or a scene file")
+    p.add_argument("--volume", metavar="V.npz", help="the probe volume to validate (default: bake one)")
+    bake = p.add_argument_group("bake options (without --volume)")
+    bake.add_argument("--spacing", type=float, metavar="S",
+                      help="probe spacing, metres (default: 1/8 of the scene's longest extent)")
+    bake.add_argument("--rays", type=int, metavar="N", help="rays per probe (default 1024)")
+    bake.add_argument("--order", type=int, metavar="L", help="SH order (default 2)")
+    bake.add_argument("--bounces", type=int, metavar="B", help="diffuse bounces of the bakes (default 16)")
+    bake.add_argument("--layout", choices=("centres", "walls"), default=None,
+                      help="probes at cell centres of the scene bounds (default, as `shprobe bake`) or with the "
+                      "outer probes just inside the walls")
+    p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of points, reference and bakes (default 0)")
+    p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device of bakes and queries (default cpu)")
+    p.add_argument("--points", type=int, metavar="N", help="query points (default 4000; --quick 400)")
+    p.add_argument("--spp", type=int, metavar="S", help="reference paths per point (default 1024; --quick 64)")
+    p.add_argument("--report", metavar="DIR", help="write report.md, metrics.json and PNG figures into DIR")
+    p.add_argument("--quick", action="store_true", help="small sizes: the whole run in seconds (noisy figures)")
+    p.add_argument("--no-progress", action="store_true", help="print no stage names")
+    p.set_defaults(func=run)
+
+
+def _positive(name: str, value) -> None:
+    from shprobe.errors import InvalidArgumentError
+
+    if value is not None and value < 1:
+        raise InvalidArgumentError(name, f"must be a positive integer, got {value}")
+
+
+def run(args) -> int:
+    from shprobe._arrays import resolve_device
+    from shprobe.errors import InvalidArgumentError
+    from shprobe.scenes import resolve
+    from shprobe.validate import ValidateSettings, validate
+
+    _positive("--points", args.points)
+    _positive("--spp", args.spp)
+    _positive("--rays", args.rays)
+    if args.spacing is not None and not args.spacing > 0.0:
+        raise InvalidArgumentError("--spacing", f"must be a positive number of metres, got {args.spacing}")
+    if args.order is not None and args.order < 0:
+        raise InvalidArgumentError("--order", f"must be a non-negative integer, got {args.order}")
+    if args.bounces is not None and args.bounces < 0:
+        raise InvalidArgumentError("--bounces", f"must be a non-negative integer, got {args.bounces}")
+    if args.volume is not None:
+        given = [f"--{k}" for k in ("spacing", "rays", "order", "layout") if getattr(args, k) is not None]
+        if given:
+            raise InvalidArgumentError(given[0], "sets the bake, which --volume replaces; give one or the other")
+    device = resolve_device(args.device)
+
+    volume = None
+    if args.volume is not None:
+        from shprobe.volume import ProbeVolume
+
+        volume = ProbeVolume.load(args.volume)  # a missing or foreign file fails here, naming it
+    scene = resolve(args.scene)
+    if volume is not None and volume.scene_fingerprint and volume.scene_fingerprint != scene.fingerprint():
+        from shprobe.errors import VolumeFormatError
+
+        raise VolumeFormatError(
+            args.volume, f"was baked for another scene than {args.scene} (scene fingerprints differ); "
+            "validate it in the scene it was baked from")
+
+    overrides = {"seed": args.seed}
+    for key, value in (("points", args.points), ("spp", args.spp), ("spacing", args.spacing), ("rays", args.rays),
+                       ("order", args.order), ("bounces", args.bounces), ("layout", args.layout)):
+        if value is not None:
+            overrides[key] = value
+    settings = ValidateSettings.quick(**overrides) if args.quick else ValidateSettings(**overrides)
+
+    t0 = time.perf_counter()
+
+    def progress(stage: str) -> None:
+        if not args.no_progress:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {stage}", file=sys.stderr, flush=True)
+
+    result = validate(scene, volume=volume, settings=settings, device=device, progress=progress)
+    if args.report:
+        from shprobe.report import write_report
+
+        progress("report")
+        command = "shprobe " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["validate"] else None
+        write_report(result, args.report, command=command)
+
+    lum = result.irradiance.luminance
+    print(f"{result.scene}: {result.points['total']} points, irradiance relative error median {lum.median:.1%}, "
+          f"p95 {lum.p95:.1%}, mean {lum.mean:.1%}, bias {lum.bias:+.1%} "
+          f"(reference noise alone {lum.noise_mean_abs:.1%})")
+    if result.leak is not None:
+        print(f"leak into the dark room: {result.leak['leak']:.2%} of the lit room's irradiance")
+    for c in result.checks:
+        status = "pass" if c.passed else f"MISS by {c.value - c.limit:.1%}"
+        print(f"  {c.name}: {c.value:.1%} (limit {c.limit:.0%}) {status}")
+    if args.report:
+        print(f"report: {args.report}/report.md")
+    for f in result.failures:
+        print(f"shprobe validate: error: the {f['study']} study failed: {f['error']}", file=sys.stderr)
+    return 1 if result.failures else 0

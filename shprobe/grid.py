@@ -1,0 +1,206 @@
+"""Regular grids of light probes, optionally oriented.
+
+A :class:`ProbeGrid` places ``resolution = (nx, ny, nz)`` probes at
+
+    position(i, j, k) = origin + rotation @ (spacing * (i, j, k))
+
+in world space (metres). ``rotation`` (``[3, 3]``, columns = the grid's local x, y, z
+axes in world coordinates; identity when the grid is axis-aligned) also defines the
+volume's frame: the SH coefficients of an oriented volume are expressed in it, i.e. a
+world direction ``w`` is looked up as ``rotation.T @ w``.
+
+Probe index order: **x fastest**, then y, then z:
+``index = i + nx * (j + ny * k)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InvalidArgumentError
+
+__all__ = ["ProbeGrid"]
+
+
+def _vec3(name: str, value, *, positive: bool = False) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.full(3, float(a))
+    if a.shape != (3,):
+        raise InvalidArgumentError(name, f"must be a scalar or 3 numbers, got shape {list(a.shape)}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidArgumentError(name, "must be finite")
+    if positive and np.any(a <= 0.0):
+        raise InvalidArgumentError(name, f"must be positive, got {a.tolist()}")
+    return a
+
+
+def _resolution(value) -> tuple[int, int, int]:
+    a = np.asarray(value)
+    if a.ndim == 0:
+        a = np.full(3, a)
+    if a.shape != (3,) or not np.all(np.equal(np.mod(a, 1), 0)):
+        raise InvalidArgumentError("resolution", f"must be 3 integers, got {np.asarray(value).tolist()}")
+    if np.any(a < 1):
+        raise InvalidArgumentError("resolution", f"every axis needs at least 1 probe, got {a.tolist()}")
+    return int(a[0]), int(a[1]), int(a[2])
+
+
+def _rotation(value) -> np.ndarray:
+    if value is None:
+        return np.eye(3)
+    r = np.asarray(value, dtype=np.float64)
+    if r.shape != (3, 3) or not np.all(np.isfinite(r)):
+        raise InvalidArgumentError("rotation", f"must be a finite 3x3 matrix, got shape {list(r.shape)}")
+    if not np.allclose(r.T @ r, np.eye(3), atol=1e-5) or np.linalg.det(r) < 0.0:
+        raise InvalidArgumentError("rotation", "must be a proper rotation (orthonormal, determinant +1)")
+    if np.allclose(r.T @ r, np.eye(3), atol=1e-14, rtol=0.0):
+        return r.copy()
+    # re-orthonormalise a slightly-off (e.g. float32) rotation
+    u, _, vt = np.linalg.svd(r)
+    return u @ vt
+
+
+@dataclass(frozen=True, eq=False)
+class ProbeGrid:
+    """A regular ``nx x ny x nz`` lattice of probes (see the module docstring for the layout)."""
+
+    origin: np.ndarray
+    """``[3]`` world position of probe (0, 0, 0), metres."""
+    spacing: np.ndarray
+    """``[3]`` distance between neighbouring probes along the grid's local x, y, z, metres."""
+    resolution: tuple[int, int, int]
+    """Probe count along local x, y, z."""
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    """``[3, 3]`` rotation from the grid's frame to world (columns are the local axes)."""
+
+    def __init__(self, origin, spacing, resolution, rotation=None):
+        object.__setattr__(self, "origin", _vec3("origin", origin))
+        object.__setattr__(self, "spacing", _vec3("spacing", spacing, positive=True))
+        object.__setattr__(self, "resolution", _resolution(resolution))
+        object.__setattr__(self, "rotation", _rotation(rotation))
+
+    # -- construction -------------------------------------------------------------
+
+    @classmethod
+    def fit(
+        cls,
+        scene_or_bounds,
+        *,
+        spacing=None,
+        resolution=None,
+        margin: float = 0.0,
+        rotation=None,
+    ) -> "ProbeGrid":
+        """A grid filling a scene's bounds (or ``(lo, hi)``), probes at cell centres.
+
+        The box ``[lo - margin, hi + margin]`` (in the grid's frame when ``rotation`` is
+        given: the bounds of the scene's vertices turned into it) is cut into cells and a
+        probe sits at each cell's centre, so no probe lies on the box's faces. Give
+        exactly one of ``spacing`` (metres, scalar or ``[3]``: ``ceil(extent / spacing)``
+        cells per axis, the lattice centred in the box) or ``resolution`` (``(nx, ny,
+        nz)``: spacing ``extent / n``). A negative ``margin`` shrinks the box.
+        """
+        if (spacing is None) == (resolution is None):
+            raise InvalidArgumentError("spacing", "give exactly one of spacing= or resolution=")
+        rot = _rotation(rotation)
+        if isinstance(scene_or_bounds, (tuple, list)) and len(scene_or_bounds) == 2:
+            lo = _vec3("bounds", scene_or_bounds[0])
+            hi = _vec3("bounds", scene_or_bounds[1])
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        else:
+            pos = np.asarray(getattr(scene_or_bounds, "positions", None), dtype=np.float64)
+            if pos.ndim != 2 or pos.shape[0] == 0:
+                raise InvalidArgumentError("scene", "has no vertices to fit a grid to; pass bounds=(lo, hi) instead")
+            corners = pos
+        local = corners @ rot  # rows are rot.T @ p
+        lo, hi = local.min(axis=0) - float(margin), local.max(axis=0) + float(margin)
+        extent = hi - lo
+        if np.any(extent <= 0.0):
+            raise InvalidArgumentError("margin", f"leaves an empty box (extent {extent.tolist()})")
+        if spacing is not None:
+            s = _vec3("spacing", spacing, positive=True)
+            res = np.maximum(1, np.ceil(extent / s - 1e-9)).astype(int)
+        else:
+            res = np.asarray(_resolution(resolution))
+            s = extent / res
+        first_local = 0.5 * (lo + hi) - 0.5 * s * (res - 1)
+        return cls(rot @ first_local, s, tuple(int(r) for r in res), rot)
+
+    # -- layout ---------------------------------------------------------------------
+
+    @property
+    def probe_count(self) -> int:
+        nx, ny, nz = self.resolution
+        return nx * ny * nz
+
+    @property
+    def cell_diagonal(self) -> float:
+        """Length of one cell's diagonal, metres."""
+        return float(np.linalg.norm(self.spacing))
+
+    @property
+    def is_rotated(self) -> bool:
+        return not np.allclose(self.rotation, np.eye(3), atol=1e-12)
+
+    def index(self, i, j, k) -> np.ndarray:
+        """Flat probe index of lattice coordinates (x fastest)."""
+        nx, ny, _ = self.resolution
+        return np.asarray(i) + nx * (np.asarray(j) + ny * np.asarray(k))
+
+    def coords(self, index) -> np.ndarray:
+        """Lattice coordinates ``[..., 3]`` (i, j, k) of flat indices."""
+        nx, ny, _ = self.resolution
+        idx = np.asarray(index, dtype=np.int64)
+        return np.stack([idx % nx, (idx // nx) % ny, idx // (nx * ny)], axis=-1)
+
+    def positions(self, indices=None) -> np.ndarray:
+        """World positions ``[probe_count, 3]`` float64 (or of the given flat ``indices``)."""
+        if indices is None:
+            indices = np.arange(self.probe_count, dtype=np.int64)
+        local = self.coords(indices) * self.spacing
+        return self.origin + local @ self.rotation.T
+
+    def world_to_grid(self, points) -> np.ndarray:
+        """Continuous lattice coordinates ``[..., 3]`` of world points (probe (i, j, k) at integers)."""
+        p = np.asarray(points, dtype=np.float64)
+        return ((p - self.origin) @ self.rotation) / self.spacing
+
+    def directions_to_local(self, dirs) -> np.ndarray:
+        """World directions ``[..., 3]`` in the volume's frame (``rotation.T @ w``)."""
+        return np.asarray(dirs, dtype=np.float64) @ self.rotation
+
+    # -- serialisation --------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        return {
+            "origin": self.origin.tolist(),
+            "spacing": self.spacing.tolist(),
+            "resolution": list(self.resolution),
+            "rotation": self.rotation.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ProbeGrid":
+        try:
+            return cls(d["origin"], d["spacing"], d["resolution"], d.get("rotation"))
+        except (KeyError, TypeError) as exc:
+            raise InvalidArgumentError("grid", f"incomplete grid description ({exc})") from None
+
+    def __eq__(self, other) -> bool:
+        return (
+            isinstance(other, ProbeGrid)
+            and self.resolution == other.resolution
+            and np.array_equal(self.origin, other.origin)
+            and np.array_equal(self.spacing, other.spacing)
+            and np.array_equal(self.rotation, other.rotation)
+        )
+
+    def __repr__(self) -> str:
+        rot = ", rotated" if self.is_rotated else ""
+        return (
+            f"ProbeGrid(resolution={self.resolution}, origin={np.round(self.origin, 4).tolist()}, "
+            f"spacing={np.round(self.spacing, 4).tolist()}{rot})"
+        )

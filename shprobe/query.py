@@ -1,0 +1,433 @@
+"""Querying a probe volume: blended irradiance at any point, numpy in and out.
+
+:func:`irradiance` blends the eight probes around each point with DDGI's weights
+(trilinear, probe validity, a smooth back-face weight and the Chebyshev visibility test on
+the stored hit-distance moments; each can be switched off) and evaluates the blended SH
+at the normal. The weighting is spelled out in :mod:`shprobe.kernels.interpolate`;
+:func:`blend_weights_f64` and :func:`irradiance_f64` are its float64 numpy mirror.
+
+Oriented volumes: coefficients stay in the volume's frame and world normals are turned
+into it (``grid.rotation.T @ n``) at query time; probe positions, offsets and the biases
+are world space.
+
+Inputs: ``points``, ``normals`` (and ``view_dirs``) ``[N, 3]`` numpy (any real dtype;
+normals need not be unit) or Warp arrays. Numpy inputs are checked (shape, finiteness,
+non-zero normals) and processed in chunks of ``chunk_size`` points, so any ``N`` fits in
+memory; the result is ``[N, 3]`` float32 numpy. Contiguous float32 Warp arrays already on
+the launch device (``vec3`` or ``[N, 3]``) are used as they are, unchecked and uncopied,
+and the result is a Warp ``vec3`` array on that device.
+
+``view_dirs`` point from the surface **towards the viewer** (the outgoing direction
+``wo``); the view bias moves the lookup point along them.
+"""
+
+from __future__ import annotations
+
+import os
+import weakref
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from . import conventions as cv
+from ._arrays import check_array, is_warp_array, launch_split, resolve_device
+from .errors import InvalidArgumentError
+from .kernels import interpolate as kint
+from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume
+
+__all__ = [
+    "DeviceVolume",
+    "upload",
+    "as_volume",
+    "irradiance",
+    "irradiance_f64",
+    "blend_weights_f64",
+    "default_biases",
+    "rotate_environment",
+    "DEFAULT_NORMAL_BIAS",
+    "DEFAULT_VIEW_BIAS",
+    "DEFAULT_CHUNK_SIZE",
+]
+
+#: Normal bias used with visibility weighting when none is given, as a fraction of the
+#: smallest probe spacing (DDGI's (0.2 n + 0.8 wo) * 0.75 * spacing * 0.3 split).
+DEFAULT_NORMAL_BIAS = 0.045
+#: View bias used with visibility weighting and view directions, fraction of the smallest spacing.
+DEFAULT_VIEW_BIAS = 0.18
+#: Points per launch for numpy inputs.
+DEFAULT_CHUNK_SIZE = 1 << 22
+
+
+# --------------------------------------------------------------------------- volume on a device
+
+
+class DeviceVolume:
+    """A :class:`~shprobe.volume.ProbeVolume` uploaded to one Warp device.
+
+    ``data(...)`` gives the :class:`shprobe.kernels.interpolate.VolumeData` struct to pass
+    to kernels, with the query options filled in. Built by :func:`upload`; reuse it for many
+    queries (the query functions accept it in place of a volume).
+    """
+
+    def __init__(self, volume: ProbeVolume, device):
+        dev = resolve_device(device)
+        self.volume = volume
+        self.device = dev
+        self.order = int(volume.order)
+        grid = volume.grid
+        n = volume.probe_count
+        world = volume.positions()
+        self.probe_positions = wp.array(world.astype(np.float32), dtype=wp.vec3, device=dev)
+        local = (world - grid.origin) @ grid.rotation  # rows: R^T (x - origin)
+        self.probe_local = wp.array(local.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.probe_valid = wp.array((volume.state != ProbeState.INVALID).astype(np.int32), dtype=wp.int32, device=dev)
+        coeffs = np.ascontiguousarray(volume.coefficients, dtype=np.float32)
+        self.coefficients = wp.array(coeffs.reshape(n, volume.coeff_count, 3), dtype=wp.vec3, device=dev)
+        vis = np.ascontiguousarray(volume.visibility, dtype=np.float32)
+        self.visibility = wp.array(vis.reshape(n, cv.coeff_count(VISIBILITY_ORDER), 2), dtype=wp.vec2, device=dev)
+        self.to_local = wp.mat33(*grid.rotation.T.astype(np.float32).reshape(-1))
+        self.origin = wp.vec3(*grid.origin.astype(np.float32))
+        self.inv_spacing = wp.vec3(*(1.0 / grid.spacing).astype(np.float32))
+        self.resolution = wp.vec3i(*grid.resolution)
+        self.all_invalid = not bool(np.any(volume.state != ProbeState.INVALID))
+
+    def data(self, *, normal_bias: float = 0.0, view_bias: float = 0.0, validity: bool = True,
+             backface: bool = True, visibility: bool = True) -> kint.VolumeData:
+        d = kint.VolumeData()
+        d.to_local = self.to_local
+        d.origin = self.origin
+        d.inv_spacing = self.inv_spacing
+        d.resolution = self.resolution
+        d.probe_positions = self.probe_positions
+        d.probe_local = self.probe_local
+        d.probe_valid = self.probe_valid
+        d.coefficients = self.coefficients
+        d.visibility = self.visibility
+        d.normal_bias = float(normal_bias)
+        d.view_bias = float(view_bias)
+        d.use_validity = int(bool(validity))
+        d.use_backface = int(bool(backface))
+        d.use_visibility = int(bool(visibility))
+        return d
+
+    def __repr__(self) -> str:
+        return f"DeviceVolume({self.volume!r}, device={self.device})"
+
+
+_uploads: "weakref.WeakKeyDictionary[ProbeVolume, dict]" = weakref.WeakKeyDictionary()
+
+
+def _fingerprint(volume: ProbeVolume) -> tuple:
+    # Identity of the arrays: assigning a new array re-uploads; editing one in place does not.
+    return (id(volume.grid), volume.order, id(volume.coefficients), id(volume.offsets), id(volume.state),
+            id(volume.visibility))
+
+
+def as_volume(volume: Any, name: str = "volume") -> ProbeVolume | DeviceVolume:
+    """A ProbeVolume or DeviceVolume as given, or the volume loaded from a path."""
+    if isinstance(volume, (ProbeVolume, DeviceVolume)):
+        return volume
+    if isinstance(volume, (str, os.PathLike)):
+        return ProbeVolume.load(volume)
+    raise InvalidArgumentError(name, f"must be a ProbeVolume, a DeviceVolume or a path, got {type(volume).__name__}")
+
+
+def upload(volume: Any, device=None) -> DeviceVolume:
+    """The volume on ``device`` (cached per volume and device until its arrays are replaced)."""
+    volume = as_volume(volume)
+    dev = resolve_device(device)
+    if isinstance(volume, DeviceVolume):
+        return volume if volume.device == dev else upload(volume.volume, dev)
+    per_volume = _uploads.setdefault(volume, {})
+    key = _fingerprint(volume)
+    hit = per_volume.get(str(dev))
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    dv = DeviceVolume(volume, dev)
+    per_volume[str(dev)] = (key, dv)
+    return dv
+
+
+def _host_volume(volume) -> ProbeVolume:
+    return volume.volume if isinstance(volume, DeviceVolume) else volume
+
+
+def default_biases(volume, normal_bias, view_bias, *, visibility: bool, has_view: bool) -> tuple[float, float]:
+    """``(normal_bias, view_bias)`` in metres: the given values, else DDGI's defaults with visibility on (0 without)."""
+    vol = _host_volume(volume)
+    s = float(np.min(vol.grid.spacing))
+    out = []
+    for name, value, fraction in (("normal_bias", normal_bias, DEFAULT_NORMAL_BIAS),
+                                  ("view_bias", view_bias, DEFAULT_VIEW_BIAS)):
+        if value is None:
+            value = fraction * s if visibility else 0.0
+        else:
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise InvalidArgumentError(name, f"must be a number of metres, got {value!r}") from None
+            if not np.isfinite(value):
+                raise InvalidArgumentError(name, f"must be finite, got {value}")
+        out.append(value)
+    if not has_view:
+        out[1] = 0.0
+    return out[0], out[1]
+
+
+# --------------------------------------------------------------------------- input handling
+
+
+def _device_vec3(x: Any, dev) -> wp.array | None:
+    if not is_warp_array(x) or x.device != dev or not x.is_contiguous:
+        return None
+    if x.dtype == wp.vec3 and x.ndim == 1:
+        return x
+    if x.dtype == wp.float32 and x.ndim == 2 and x.shape[1] == 3:
+        return x.view(wp.vec3)
+    return None
+
+
+def check_points(name: str, x: Any, count: int | None = None, *, nonzero: bool = False) -> np.ndarray:
+    """``[N, 3]`` real, finite float64 (a host copy of a Warp array); ``nonzero`` refuses zero rows."""
+    if is_warp_array(x):
+        x = x.numpy()
+    a = np.asarray(x) if not isinstance(x, np.ndarray) else x
+    if a.dtype.kind == "c":
+        raise InvalidArgumentError(name, f"must be real, got dtype {a.dtype}")
+    a = check_array(name, a, shape=(None, 3))
+    if count is not None and a.shape[0] != count:
+        raise InvalidArgumentError(name, f"must have {count} rows to match points, got {a.shape[0]}")
+    if nonzero:
+        zero = np.linalg.norm(a, axis=1) < 1e-12
+        if zero.any():
+            raise InvalidArgumentError(name, f"holds {int(zero.sum())} zero-length vector(s) (first at row {int(np.argmax(zero))})")
+    return a
+
+
+def _device_for(device, *inputs):
+    if device is None:
+        for x in inputs:
+            if is_warp_array(x):
+                return resolve_device(x.device)
+    return resolve_device(device)
+
+
+def _check_chunk(chunk_size: int) -> int:
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise InvalidArgumentError("chunk_size", f"must be a positive integer, got {chunk_size!r}")
+    return int(chunk_size)
+
+
+def run_pointwise(kernel, dev, fixed_inputs_before, arrays: dict[str, Any], fixed_inputs_after, *, count: int,
+                  out_dtype=wp.vec3, outputs: int = 1, chunk_size: int = DEFAULT_CHUNK_SIZE,
+                  threads: int | None = None, warp_out: bool = False):
+    """Launch a per-point kernel over device or host arrays, chunked for host inputs.
+
+    ``arrays`` maps names to ``[N, ...]`` host numpy arrays (already checked, float32-ready)
+    or device Warp arrays with their Warp dtype as ``(array, dtype)``. The kernel takes
+    ``(base, *fixed_inputs_before, *arrays, *fixed_inputs_after, *outs)``.
+    """
+    split = {} if threads is None else {"threads": threads}
+    if warp_out:
+        ws = [a for a, _ in arrays.values()]
+        outs = [wp.empty(count, dtype=out_dtype, device=dev) for _ in range(outputs)]
+        launch_split(kernel, count, [*fixed_inputs_before, *ws, *fixed_inputs_after], outs, device=dev, **split)
+        return outs
+    results = [np.empty((count, int(getattr(out_dtype, "_length_", 1))), dtype=np.float32) for _ in range(outputs)]
+    for lo in range(0, count, chunk_size):
+        hi = min(count, lo + chunk_size)
+        ws = []
+        for a, dtype in arrays.values():
+            if is_warp_array(a):
+                ws.append(a[lo:hi] if a.shape[0] == count else a)
+            elif a.shape[0] == count:
+                ws.append(wp.array(np.ascontiguousarray(a[lo:hi], dtype=np.float32), dtype=dtype, device=dev))
+            else:
+                ws.append(wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=dtype, device=dev))
+        outs = [wp.empty(hi - lo, dtype=out_dtype, device=dev) for _ in range(outputs)]
+        launch_split(kernel, hi - lo, [*fixed_inputs_before, *ws, *fixed_inputs_after], outs, device=dev, **split)
+        for r, o in zip(results, outs):
+            r[lo:hi] = o.numpy().reshape(hi - lo, -1)
+    return results
+
+
+def prepare_points(dev, points, normals, view_dirs):
+    """Checked inputs: ``(count, arrays dict, has_view, warp_out)``.
+
+    Device-resident float32 Warp inputs pass through; anything else is checked on the host.
+    """
+    fast = [_device_vec3(x, dev) for x in (points, normals)]
+    fast_view = None if view_dirs is None else _device_vec3(view_dirs, dev)
+    warp_out = all(f is not None for f in fast) and (view_dirs is None or fast_view is not None)
+    if warp_out:
+        count = fast[0].shape[0]
+        if fast[1].shape[0] != count:
+            raise InvalidArgumentError("normals", f"must have {count} rows to match points, got {fast[1].shape[0]}")
+        if fast_view is not None and fast_view.shape[0] != count:
+            raise InvalidArgumentError("view_dirs", f"must have {count} rows to match points, got {fast_view.shape[0]}")
+        arrays = {"points": (fast[0], wp.vec3), "normals": (fast[1], wp.vec3)}
+        if fast_view is None:
+            arrays["view_dirs"] = (wp.zeros(1, dtype=wp.vec3, device=dev), wp.vec3)
+        else:
+            arrays["view_dirs"] = (fast_view, wp.vec3)
+        return count, arrays, fast_view is not None, True
+    p = check_points("points", points)
+    count = p.shape[0]
+    n = check_points("normals", normals, count, nonzero=True)
+    arrays = {"points": (p, wp.vec3), "normals": (n, wp.vec3)}
+    if view_dirs is None:
+        arrays["view_dirs"] = (np.zeros((1, 3)), wp.vec3)
+    else:
+        arrays["view_dirs"] = (check_points("view_dirs", view_dirs, count, nonzero=True), wp.vec3)
+    return count, arrays, view_dirs is not None, False
+
+
+# --------------------------------------------------------------------------- public queries
+
+
+def irradiance(
+    volume,
+    points,
+    normals,
+    *,
+    view_dirs=None,
+    normal_bias: float | None = None,
+    view_bias: float | None = None,
+    validity: bool = True,
+    backface: bool = True,
+    visibility: bool = True,
+    device=None,
+    threads: int | None = None,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+):
+    """Irradiance ``[N, 3]`` (W/m^2, float32) from ``volume`` at ``points`` ``[N, 3]`` facing ``normals`` ``[N, 3]``.
+
+    ``volume``: a :class:`~shprobe.volume.ProbeVolume`, a :class:`DeviceVolume` or a volume
+    file. ``view_dirs`` ``[N, 3]`` (towards the viewer) enable the view bias (without them
+    ``view_bias`` is ignored).
+    ``normal_bias``/``view_bias`` (metres) default to :data:`DEFAULT_NORMAL_BIAS` /
+    :data:`DEFAULT_VIEW_BIAS` times the smallest probe spacing when ``visibility`` is on,
+    else 0. ``validity``, ``backface`` and ``visibility`` switch the extra weights (all off:
+    plain trilinear interpolation). ``device``: the Warp device (default: that of Warp-array
+    inputs, else the CPU); ``threads``: CPU launch threads (default every core).
+    """
+    volume = as_volume(volume)
+    chunk_size = _check_chunk(chunk_size)
+    dev = _device_for(device, points, normals, view_dirs)
+    count, arrays, has_view, warp_out = prepare_points(dev, points, normals, view_dirs)
+    nb, vb = default_biases(volume, normal_bias, view_bias, visibility=visibility, has_view=has_view)
+    dv = upload(volume, dev)
+    data = dv.data(normal_bias=nb, view_bias=vb, validity=validity, backface=backface, visibility=visibility)
+    kernel = kint.irradiance_kernel(dv.order)
+    if count == 0:
+        return wp.empty(0, dtype=wp.vec3, device=dev) if warp_out else np.zeros((0, 3), np.float32)
+    (out,) = run_pointwise(kernel, dev, [data], arrays, [int(has_view)], count=count, chunk_size=chunk_size,
+                           threads=threads, warp_out=warp_out)
+    return out
+
+
+# --------------------------------------------------------------------------- float64 reference
+
+
+def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: float | None = None,
+                      view_bias: float | None = None, validity: bool = True, backface: bool = True,
+                      visibility: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Float64 numpy mirror of the blend: probe indices ``[N, 8]`` int64 and normalised weights ``[N, 8]``."""
+    vol = _host_volume(as_volume(volume))
+    p = check_points("points", points)
+    n = check_points("normals", normals, p.shape[0], nonzero=True)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    has_view = view_dirs is not None
+    if has_view:
+        wo = check_points("view_dirs", view_dirs, p.shape[0], nonzero=True)
+        wo = wo / np.linalg.norm(wo, axis=1, keepdims=True)
+    else:
+        wo = np.zeros_like(p)
+    nb, vb = default_biases(vol, normal_bias, view_bias, visibility=visibility, has_view=has_view)
+    grid = vol.grid
+    res = np.asarray(grid.resolution)
+    pb = p + nb * n + vb * wo
+    g = np.clip(grid.world_to_grid(pb), 0.0, res - 1)
+    base = np.minimum(np.floor(g).astype(np.int64), np.maximum(res - 2, 0))
+    alpha = g - base
+    positions = vol.positions()
+    valid = vol.state != ProbeState.INVALID
+    offs = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)])  # [8, 3]
+    coords = np.minimum(base[:, None, :] + offs[None], res - 1)  # [N, 8, 3]
+    idx = coords[..., 0] + res[0] * (coords[..., 1] + res[1] * coords[..., 2])
+    tri = np.prod(np.where(offs[None] == 1, alpha[:, None, :], 1.0 - alpha[:, None, :]), axis=2)
+    shaped = backface or visibility
+    if shaped:
+        tri = np.maximum(tri, 1e-4)
+    w = np.ones_like(tri)
+    if validity:
+        v = valid[idx]
+        any_valid = v.any(axis=1, keepdims=True)
+        w = np.where(any_valid & ~v, 0.0, w)
+    if shaped:
+        x = positions[idx]  # [N, 8, 3]
+        if backface:
+            to_probe = x - p[:, None, :]
+            length = np.linalg.norm(to_probe, axis=2)
+            cos_t = np.where(length > 0, np.einsum("nck,nk->nc", to_probe, n) / np.where(length > 0, length, 1.0), 0.0)
+            wrap = 0.5 * (cos_t + 1.0)
+            w = w * (wrap * wrap + 0.2)
+        if visibility:
+            to_point = pb[:, None, :] - x
+            r = np.linalg.norm(to_point, axis=2)
+            d = to_point / np.where(r > 0, r, 1.0)[..., None]
+            local = d @ grid.rotation  # rows: R^T d
+            y = np.stack([np.full(r.shape, 0.28209479177387814), 0.48860251190291992 * local[..., 1],
+                          0.48860251190291992 * local[..., 2], 0.48860251190291992 * local[..., 0]], axis=-1)
+            moments = np.einsum("nck,nckm->ncm", y, vol.visibility[idx].astype(np.float64))
+            mean, mean2 = moments[..., 0], moments[..., 1]
+            variance = np.abs(mean * mean - mean2)
+            dev = r - mean
+            den = variance + dev * dev
+            cheb = np.where(den > 0, variance / np.where(den > 0, den, 1.0), 0.0) ** 3
+            cheb = np.where((r > 0) & (r > mean), cheb, 1.0)
+            w = w * np.maximum(0.05, cheb)
+        kept = w > 0
+        w = np.maximum(w, 1e-6)
+        w = np.where(w < 0.2, w ** 3 / 0.04, w)
+        w = np.where(kept, w, 0.0)
+    w = w * tri
+    total = w.sum(axis=1, keepdims=True)
+    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), w)
+    return idx, w
+
+
+def irradiance_f64(volume, points, normals, **options) -> np.ndarray:
+    """Float64 numpy :func:`irradiance` ``[N, 3]`` (same options but ``device``/``threads``/``chunk_size``)."""
+    from .sh import eval_basis_f64, cosine_lobe_factors
+
+    vol = _host_volume(as_volume(volume))
+    idx, w = blend_weights_f64(vol, points, normals, **options)
+    n = check_points("normals", normals, nonzero=True)
+    local = vol.grid.directions_to_local(n / np.linalg.norm(n, axis=1, keepdims=True))
+    lobe = np.repeat(cosine_lobe_factors(vol.order), 2 * np.arange(vol.order + 1) + 1)
+    y = eval_basis_f64(local, vol.order) * lobe  # [N, K]
+    coeffs = vol.coefficients.astype(np.float64)
+    per_probe = np.einsum("nk,nckm->ncm", y, coeffs[idx])  # [N, 8, 3]
+    return np.einsum("nc,ncm->nm", w, per_probe)
+
+
+# --------------------------------------------------------------------------- environment
+
+
+def rotate_environment(coeffs, angle: float, *, device=None):
+    """SH coefficients of an environment turned by ``angle`` radians about +y (run-time sky rotation).
+
+    ``coeffs`` ``[coeff_count, C]`` radiance projections; equals projecting the rotated map
+    (``EnvironmentLight(rotation=angle)``), see :func:`shprobe.conventions.rotation_y`.
+    """
+    from .sh import rotate
+
+    try:
+        angle = float(angle)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError("angle", f"must be a number of radians, got {angle!r}") from None
+    if not np.isfinite(angle):
+        raise InvalidArgumentError("angle", f"must be finite, got {angle}")
+    return rotate(coeffs, cv.rotation_y(angle), device=device)

@@ -1,0 +1,334 @@
+"""Baked probe volumes and their ``.npz`` file format.
+
+A :class:`ProbeVolume` holds, for every probe of a :class:`~shprobe.grid.ProbeGrid`
+(index order x fastest):
+
+* ``coefficients`` ``[probe_count, coeff_count, 3]``: SH projections of incident radiance,
+  ``L_lm = integral L(w) Y_lm(w) dw`` (:mod:`shprobe.conventions`; never pre-multiplied
+  by the cosine lobe), expressed in the volume's frame (``grid.rotation``);
+* ``standard_error`` of the same shape: the Monte Carlo standard error of each
+  coefficient (spread of independent per-pass estimates; for invalid probes the mean of
+  the errors of the neighbours they were filled from);
+* ``sample_count`` ``[probe_count]``: rays traced from the probe;
+* ``state`` ``[probe_count]`` (:class:`ProbeState`): valid, relocated, or invalid and
+  filled by dilation from valid neighbours;
+* ``offsets`` ``[probe_count, 3]``: world-space displacement from the lattice point to where
+  the probe was baked (zero unless relocated);
+* ``backface_fraction`` ``[probe_count]``: share of the probe's first rays that hit back faces;
+* ``visibility`` ``[probe_count, 4, 2]``: order-1 SH projections (in the volume's frame) of
+  the hit distance ``d(w)`` (``[..., 0]``) and its square (``[..., 1]``) about the
+  baked position, each miss counted as ``visibility_max_distance``. ``mean_distance`` and
+  ``mean_square_distance`` evaluate them; DDGI's Chebyshev visibility test reads both.
+
+File format
+-----------
+One ``.npz`` (``numpy.savez_compressed``, no pickles) holding the arrays above under those
+names plus ``metadata``, a 0-d unicode array of JSON: ``format`` ("shprobe.probe_volume"),
+``format_version``, ``conventions``, versions of shprobe and Warp, the grid, ``order``, the
+bake settings and the scene fingerprint. :meth:`ProbeVolume.load` checks all of it and
+raises :class:`~shprobe.errors.VolumeFormatError` naming the file when anything is off.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import os
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import conventions as cv
+from ._io import atomic_path
+from .errors import InvalidArgumentError, VolumeFormatError
+from .grid import ProbeGrid
+
+__all__ = ["ProbeState", "ProbeVolume", "FORMAT_NAME", "FORMAT_VERSION", "VISIBILITY_ORDER"]
+
+FORMAT_NAME = "shprobe.probe_volume"
+FORMAT_VERSION = 1
+#: SH order of the stored hit-distance moments.
+VISIBILITY_ORDER = 1
+
+CONVENTIONS = {
+    "frame": "right-handed, +y up, metres (glTF 2.0)",
+    "sh_basis": "real orthonormal SH without Condon-Shortley phase on world x, y, z, polar axis z (Sloan 2008)",
+    "sh_index": "l*(l+1)+m",
+    "coefficients": "radiance projections L_lm = integral L(w) Y_lm(w) dw, linear Rec.709 RGB, no pi or cosine-lobe factors",
+    "coefficient_frame": "the grid's frame: world direction w is looked up as grid.rotation.T @ w",
+    "probe_order": "x fastest: index = i + nx * (j + ny * k)",
+}
+
+
+class ProbeState(enum.IntEnum):
+    """What the bake could do with a probe."""
+
+    VALID = 0
+    """Baked at its lattice point."""
+    RELOCATED = 1
+    """Found inside geometry, moved by ``offsets`` (at most 45% of a cell per axis) and baked there."""
+    INVALID = 2
+    """Inside geometry and could not be freed: its data are filled from valid neighbours."""
+
+
+def _versions() -> dict:
+    from . import __version__
+
+    try:
+        import warp
+
+        warp_version = warp.__version__
+    except Exception:  # pragma: no cover - warp is a dependency
+        warp_version = "unknown"
+    return {"shprobe": __version__, "warp": warp_version}
+
+
+def write_npz(path, arrays: dict[str, np.ndarray], metadata: dict, *, compress: bool = True) -> Path:
+    """Write ``arrays`` and JSON ``metadata`` to ``path`` atomically."""
+    payload = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+    payload["metadata"] = np.array(json.dumps(metadata, sort_keys=True))
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            (np.savez_compressed if compress else np.savez)(f, **payload)
+    return Path(path)
+
+
+def read_npz(path, *, expect_format: str, expect_version: int) -> tuple[dict[str, np.ndarray], dict]:
+    """Arrays and metadata of a file written by :func:`write_npz`, with format checks."""
+    p = Path(path)
+    if not p.is_file():
+        raise VolumeFormatError(p, "no such file")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise VolumeFormatError(p, f"not a readable .npz file (truncated or foreign: {exc})") from None
+    odd = [k for k, v in arrays.items() if not isinstance(v, np.ndarray)]
+    if odd:
+        raise VolumeFormatError(p, f"not a readable .npz file (member {odd[0]!r} is not a numpy array)")
+    if "metadata" not in arrays:
+        raise VolumeFormatError(p, "has no 'metadata' entry; not a shprobe file")
+    raw = arrays.pop("metadata")
+    try:
+        meta = json.loads(str(raw[()]))
+    except (ValueError, TypeError, IndexError) as exc:
+        raise VolumeFormatError(p, f"metadata is not JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != expect_format:
+        got = meta.get("format") if isinstance(meta, dict) else None
+        raise VolumeFormatError(p, f"is not a {expect_format} file (format {got!r})")
+    if meta.get("format_version") != expect_version:
+        raise VolumeFormatError(
+            p, f"has format version {meta.get('format_version')!r}; this shprobe reads version {expect_version}"
+        )
+    return arrays, meta
+
+
+def _take(p: Path, arrays: dict, name: str, shape: tuple, kind: str) -> np.ndarray:
+    """``arrays[name]`` checked for shape, dtype kind ('f', 'i', 'u') and finiteness."""
+    if name not in arrays:
+        raise VolumeFormatError(p, f"missing array {name!r}")
+    a = arrays[name]
+    if a.shape != shape:
+        raise VolumeFormatError(p, f"array {name!r} has shape {list(a.shape)}, expected {list(shape)}")
+    allowed = ("f",) if kind == "f" else ("i", "u")
+    if a.dtype.kind not in allowed:
+        raise VolumeFormatError(p, f"array {name!r} has dtype {a.dtype}")
+    if kind == "f" and not np.all(np.isfinite(a)):
+        raise VolumeFormatError(p, f"array {name!r} holds {int(np.count_nonzero(~np.isfinite(a)))} NaN or infinite value(s)")
+    return a
+
+
+@dataclass(eq=False)
+class ProbeVolume:
+    """A baked SH probe volume (field shapes in the module docstring)."""
+
+    grid: ProbeGrid
+    order: int
+    coefficients: np.ndarray
+    """``[probe_count, coeff_count, 3]`` float32 radiance SH, volume frame."""
+    standard_error: np.ndarray
+    """``[probe_count, coeff_count, 3]`` float32 standard error of each coefficient."""
+    sample_count: np.ndarray
+    """``[probe_count]`` int64 rays traced per probe."""
+    state: np.ndarray
+    """``[probe_count]`` uint8 :class:`ProbeState`."""
+    offsets: np.ndarray
+    """``[probe_count, 3]`` float32 world displacement of the baked position, metres."""
+    backface_fraction: np.ndarray
+    """``[probe_count]`` float32 fraction of first rays hitting back faces (at the final position)."""
+    visibility: np.ndarray
+    """``[probe_count, 4, 2]`` float32 order-1 SH of hit distance and squared hit distance."""
+    visibility_max_distance: float
+    """Distance recorded for rays that miss (and the clamp of every hit distance), metres."""
+    settings: dict = field(default_factory=dict)
+    """The bake settings (``BakeSettings`` as a dict)."""
+    scene_fingerprint: str = ""
+    """Hash identifying the baked scene."""
+    metadata: dict = field(default_factory=dict)
+    """Extra information (versions, timings) kept in the file."""
+
+    def __post_init__(self):
+        n = self.grid.probe_count
+        nc = cv.coeff_count(self.order)
+        self.order = int(self.order)
+        shapes = {
+            "coefficients": ((n, nc, 3), np.float32),
+            "standard_error": ((n, nc, 3), np.float32),
+            "sample_count": ((n,), np.int64),
+            "state": ((n,), np.uint8),
+            "offsets": ((n, 3), np.float32),
+            "backface_fraction": ((n,), np.float32),
+            "visibility": ((n, cv.coeff_count(VISIBILITY_ORDER), 2), np.float32),
+        }
+        for name, (shape, dtype) in shapes.items():
+            a = np.asarray(getattr(self, name))
+            if a.shape != shape:
+                raise InvalidArgumentError(name, f"must have shape {list(shape)}, got {list(a.shape)}")
+            setattr(self, name, np.ascontiguousarray(a, dtype=dtype))
+        self.visibility_max_distance = float(self.visibility_max_distance)
+
+    # -- views ----------------------------------------------------------------------
+
+    @property
+    def probe_count(self) -> int:
+        return self.grid.probe_count
+
+    @property
+    def coeff_count(self) -> int:
+        return cv.coeff_count(self.order)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """``[probe_count]`` bool: baked from its own rays (valid or relocated)."""
+        return self.state != ProbeState.INVALID
+
+    def positions(self) -> np.ndarray:
+        """World positions where the probes were baked ``[probe_count, 3]`` (lattice + offsets)."""
+        return self.grid.positions() + self.offsets.astype(np.float64)
+
+    def _basis(self, dirs, order: int) -> np.ndarray:
+        from . import sh
+
+        local = self.grid.directions_to_local(dirs)
+        return np.asarray(sh.eval_basis_f64(local, order), dtype=np.float64)
+
+    def radiance(self, probe: int, dirs) -> np.ndarray:
+        """SH reconstruction of probe ``probe``'s radiance along world directions ``[N, 3]`` -> ``[N, 3]``."""
+        y = self._basis(dirs, self.order)
+        return y @ self.coefficients[int(probe)].astype(np.float64)
+
+    def mean_distance(self, probe: int, dirs) -> np.ndarray:
+        """Reconstructed mean hit distance ``[N]`` along world directions ``[N, 3]``."""
+        return self._basis(dirs, VISIBILITY_ORDER) @ self.visibility[int(probe), :, 0].astype(np.float64)
+
+    def mean_square_distance(self, probe: int, dirs) -> np.ndarray:
+        """Reconstructed mean squared hit distance ``[N]`` along world directions ``[N, 3]``."""
+        return self._basis(dirs, VISIBILITY_ORDER) @ self.visibility[int(probe), :, 1].astype(np.float64)
+
+    # -- file -----------------------------------------------------------------------
+
+    def _metadata(self) -> dict:
+        return {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "conventions": CONVENTIONS,
+            "versions": _versions(),
+            "grid": self.grid.to_dict(),
+            "order": self.order,
+            "coeff_count": self.coeff_count,
+            "probe_count": self.probe_count,
+            "visibility": {
+                "encoding": "SH projections of d and d^2 (misses and hits clamped to max_distance)",
+                "order": VISIBILITY_ORDER,
+                "max_distance": self.visibility_max_distance,
+            },
+            "probe_states": {s.name.lower(): int(s) for s in ProbeState},
+            "settings": self.settings,
+            "scene_fingerprint": self.scene_fingerprint,
+            "extra": self.metadata,
+        }
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the volume to ``path`` (``.npz``) atomically; returns the path."""
+        arrays = {
+            "coefficients": self.coefficients,
+            "standard_error": self.standard_error,
+            "sample_count": self.sample_count,
+            "state": self.state,
+            "offsets": self.offsets,
+            "backface_fraction": self.backface_fraction,
+            "visibility": self.visibility,
+        }
+        return write_npz(path, arrays, self._metadata())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ProbeVolume":
+        """Read a volume written by :meth:`save`; :class:`VolumeFormatError` if the file is unusable."""
+        p = Path(path)
+        arrays, meta = read_npz(p, expect_format=FORMAT_NAME, expect_version=FORMAT_VERSION)
+        try:
+            grid = ProbeGrid.from_dict(meta["grid"])
+            order = int(meta["order"])
+            vis = meta["visibility"]
+            max_distance = float(vis["max_distance"])
+        except (KeyError, TypeError, ValueError, InvalidArgumentError) as exc:
+            raise VolumeFormatError(p, f"metadata incomplete or invalid ({exc})") from None
+        if not 0 <= order <= 16:
+            raise VolumeFormatError(p, f"SH order {order} out of range")
+        if not np.isfinite(max_distance) or max_distance <= 0.0:
+            raise VolumeFormatError(p, f"visibility max_distance {max_distance} must be positive")
+        n, nc = grid.probe_count, cv.coeff_count(order)
+        if meta.get("probe_count", n) != n:
+            raise VolumeFormatError(p, f"probe_count {meta.get('probe_count')} disagrees with the grid ({n})")
+        coeffs = _take(p, arrays, "coefficients", (n, nc, 3), "f")
+        stderr = _take(p, arrays, "standard_error", (n, nc, 3), "f")
+        counts = _take(p, arrays, "sample_count", (n,), "i")
+        state = _take(p, arrays, "state", (n,), "u")
+        if np.any(state > max(ProbeState)):
+            raise VolumeFormatError(p, "array 'state' holds unknown probe states")
+        offsets = _take(p, arrays, "offsets", (n, 3), "f")
+        backface = _take(p, arrays, "backface_fraction", (n,), "f")
+        visibility = _take(p, arrays, "visibility", (n, cv.coeff_count(VISIBILITY_ORDER), 2), "f")
+        return cls(
+            grid=grid,
+            order=order,
+            coefficients=coeffs,
+            standard_error=stderr,
+            sample_count=counts,
+            state=state,
+            offsets=offsets,
+            backface_fraction=backface,
+            visibility=visibility,
+            visibility_max_distance=max_distance,
+            settings=dict(meta.get("settings") or {}),
+            scene_fingerprint=str(meta.get("scene_fingerprint", "")),
+            metadata=dict(meta.get("extra") or {}),
+        )
+
+    def __repr__(self) -> str:
+        invalid = int(np.count_nonzero(self.state == ProbeState.INVALID))
+        moved = int(np.count_nonzero(self.state == ProbeState.RELOCATED))
+        return (
+            f"ProbeVolume({self.probe_count} probes, order {self.order}, {self.grid!r}, "
+            f"{moved} relocated, {invalid} invalid)"
+        )
+
+
+def fingerprint_arrays(parts: list[Any]) -> str:
+    """A SHA-256 hex digest of numpy arrays / JSON-able values, in order."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, np.ndarray):
+            a = np.ascontiguousarray(part)
+            h.update(str(a.dtype).encode())
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        else:
+            h.update(json.dumps(part, sort_keys=True, default=str).encode())
+        h.update(b"|")
+    return h.hexdigest()

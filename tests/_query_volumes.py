@@ -1,0 +1,61 @@
+"""Synthetic probe volumes for the query, shading and render tests (not a test module)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shprobe import conventions as cv
+from shprobe.grid import ProbeGrid
+from shprobe.volume import ProbeVolume
+
+
+def synthetic_volume(grid: ProbeGrid, coefficients, *, state=None, offsets=None, visibility=None,
+                     max_distance: float = 2.0) -> ProbeVolume:
+    """A ProbeVolume on ``grid`` holding the given ``[probe_count, coeff_count, 3]`` coefficients."""
+    c = np.asarray(coefficients, dtype=np.float32)
+    n, k = c.shape[0], c.shape[1]
+    order = int(round(np.sqrt(k))) - 1
+    return ProbeVolume(
+        grid=grid,
+        order=order,
+        coefficients=c,
+        standard_error=np.zeros_like(c),
+        sample_count=np.full(n, 64, np.int64),
+        state=np.zeros(n, np.uint8) if state is None else np.asarray(state, np.uint8),
+        offsets=np.zeros((n, 3), np.float32) if offsets is None else np.asarray(offsets, np.float32),
+        backface_fraction=np.zeros(n, np.float32),
+        visibility=np.zeros((n, cv.coeff_count(1), 2), np.float32) if visibility is None else visibility,
+        visibility_max_distance=max_distance,
+    )
+
+
+def random_volume(rng, *, order: int = 2, rotation=None, resolution=(4, 3, 5), spacing=(0.5, 0.4, 0.6),
+                  origin=(0.1, 0.2, -0.3), invalid_fraction: float = 0.15) -> ProbeVolume:
+    """Random coefficients, states, small offsets and plausible distance moments."""
+    grid = ProbeGrid(origin=origin, spacing=spacing, resolution=resolution, rotation=rotation)
+    n = grid.probe_count
+    k = cv.coeff_count(order)
+    coeffs = rng.normal(size=(n, k, 3))
+    coeffs[:, 0, :] = np.abs(coeffs[:, 0, :]) + 3.0
+    state = rng.choice([0, 1, 2], size=n, p=[1 - 2 * invalid_fraction / 2 - invalid_fraction / 2,
+                                              invalid_fraction / 2, invalid_fraction])
+    offsets = np.where((state == 1)[:, None], rng.normal(size=(n, 3)) * 0.05, 0.0)
+    # distance moments: mean around 0.5 m with a directional term, second moment above mean^2
+    y0 = 0.28209479177387814
+    mean = rng.uniform(0.2, 0.8, size=n)
+    vis = np.zeros((n, 4, 2))
+    vis[:, 0, 0] = mean / y0
+    vis[:, 1:, 0] = rng.normal(size=(n, 3)) * 0.2
+    vis[:, 0, 1] = (mean**2 + rng.uniform(0.01, 0.05, size=n)) / y0
+    vis[:, 1:, 1] = rng.normal(size=(n, 3)) * 0.1
+    return synthetic_volume(grid, coeffs, state=state, offsets=offsets, visibility=vis.astype(np.float32))
+
+
+def probe_irradiance_f64(coeffs, normals) -> np.ndarray:
+    """Float64 irradiance ``[N, 3]`` of single SH sets ``[N, coeff_count, 3]`` at ``normals [N, 3]``."""
+    from shprobe.sh import cosine_lobe_factors, eval_basis_f64
+
+    c = np.asarray(coeffs, np.float64)
+    order = int(round(np.sqrt(c.shape[1]))) - 1
+    y = eval_basis_f64(normals, order) * np.repeat(cosine_lobe_factors(order), 2 * np.arange(order + 1) + 1)
+    return np.einsum("nk,nkm->nm", y, c)

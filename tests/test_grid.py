@@ -1,0 +1,118 @@
+"""ProbeGrid: layout, index order, fitting, rotation, serialisation and argument checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shprobe import InvalidArgumentError, ProbeGrid
+from shprobe.scene import Material, Scene
+
+
+def _rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def test_index_order_is_x_fastest():
+    g = ProbeGrid(origin=(1.0, 2.0, 3.0), spacing=(0.5, 0.25, 2.0), resolution=(3, 4, 2))
+    assert g.probe_count == 24
+    p = g.positions()
+    assert p.shape == (24, 3)
+    # explicit triple loop, x innermost
+    expected = [[1.0 + 0.5 * i, 2.0 + 0.25 * j, 3.0 + 2.0 * k] for k in range(2) for j in range(4) for i in range(3)]
+    np.testing.assert_array_equal(p, expected)
+    for idx in (0, 1, 3, 12, 23):
+        i, j, k = g.coords(idx)
+        assert g.index(i, j, k) == idx
+    np.testing.assert_allclose(g.world_to_grid(p), g.coords(np.arange(24)), atol=1e-12)
+
+
+def test_fit_spacing_and_resolution_put_probes_at_cell_centres():
+    bounds = (np.array([0.0, 0.0, 0.0]), np.array([1.0, 2.0, 3.0]))
+    g = ProbeGrid.fit(bounds, resolution=(2, 4, 6))
+    np.testing.assert_allclose(g.spacing, 0.5)
+    p = g.positions()
+    np.testing.assert_allclose(p.min(0), [0.25, 0.25, 0.25])
+    np.testing.assert_allclose(p.max(0), [0.75, 1.75, 2.75])
+    g2 = ProbeGrid.fit(bounds, spacing=0.5)
+    assert g2 == g
+    # spacing that does not divide the extent: lattice centred in the box
+    g3 = ProbeGrid.fit(bounds, spacing=0.4)
+    assert g3.resolution == (3, 5, 8)
+    q = g3.positions()
+    np.testing.assert_allclose(0.5 * (q.min(0) + q.max(0)), [0.5, 1.0, 1.5], atol=1e-12)
+    # margin grows the box
+    g4 = ProbeGrid.fit(bounds, resolution=(1, 1, 1), margin=0.5)
+    np.testing.assert_allclose(g4.positions(), [[0.5, 1.0, 1.5]])
+    np.testing.assert_allclose(g4.spacing, [2.0, 3.0, 4.0])
+
+
+def test_fit_scene_and_single_probe():
+    scene = Scene(np.array([[0, 0, 0], [2, 0, 0], [0, 1, 4]], np.float32), np.array([[0, 1, 2]]), np.array([0]),
+                  [Material()])
+    g = ProbeGrid.fit(scene, resolution=(1, 1, 1))
+    assert g.probe_count == 1
+    np.testing.assert_allclose(g.positions(), [[1.0, 0.5, 2.0]])
+
+
+def test_rotated_grid_positions_and_local_frame():
+    r = _rotation((1.0, 2.0, 0.5), 0.7)
+    g = ProbeGrid(origin=(0.0, 1.0, 0.0), spacing=(1.0, 2.0, 3.0), resolution=(2, 2, 2), rotation=r)
+    assert g.is_rotated
+    p = g.positions()
+    np.testing.assert_allclose(p[1] - p[0], r[:, 0] * 1.0, atol=1e-12)
+    np.testing.assert_allclose(p[2] - p[0], r[:, 1] * 2.0, atol=1e-12)
+    np.testing.assert_allclose(p[4] - p[0], r[:, 2] * 3.0, atol=1e-12)
+    d = np.array([[0.3, -0.2, 0.9]])
+    np.testing.assert_allclose(g.directions_to_local(d), (r.T @ d[0])[None], atol=1e-12)
+    # fitting a rotated grid encloses the turned vertices
+    bounds = (np.zeros(3), np.ones(3))
+    f = ProbeGrid.fit(bounds, resolution=(3, 3, 3), rotation=r)
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    local = f.world_to_grid(corners)
+    assert np.all(local >= -0.5 - 1e-9) and np.all(local <= 2.5 + 1e-9)
+
+
+def test_round_trip_dict():
+    r = _rotation((0.0, 1.0, 0.0), 0.3)
+    g = ProbeGrid(origin=(0.1, 0.2, 0.3), spacing=0.7, resolution=(5, 1, 2), rotation=r)
+    assert ProbeGrid.from_dict(g.to_dict()) == g
+    assert ProbeGrid.from_dict(g.to_dict()).to_dict() == g.to_dict()
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        (dict(origin=(0, 0), spacing=1.0, resolution=(1, 1, 1)), "origin"),
+        (dict(origin=(0, 0, 0), spacing=-1.0, resolution=(1, 1, 1)), "spacing"),
+        (dict(origin=(0, 0, 0), spacing=(1.0, np.nan, 1.0), resolution=(1, 1, 1)), "spacing"),
+        (dict(origin=(0, 0, 0), spacing=1.0, resolution=(0, 1, 1)), "resolution"),
+        (dict(origin=(0, 0, 0), spacing=1.0, resolution=(1.5, 1, 1)), "resolution"),
+        (dict(origin=(0, 0, 0), spacing=1.0, resolution=(1, 1, 1), rotation=np.diag([1.0, 1.0, -1.0])), "rotation"),
+        (dict(origin=(0, 0, 0), spacing=1.0, resolution=(1, 1, 1), rotation=np.ones((3, 3))), "rotation"),
+    ],
+)
+def test_bad_arguments(kwargs, name):
+    with pytest.raises(InvalidArgumentError) as e:
+        ProbeGrid(**kwargs)
+    assert e.value.argument == name
+
+
+def test_fit_needs_exactly_one_of_spacing_resolution():
+    bounds = (np.zeros(3), np.ones(3))
+    with pytest.raises(InvalidArgumentError):
+        ProbeGrid.fit(bounds)
+    with pytest.raises(InvalidArgumentError):
+        ProbeGrid.fit(bounds, spacing=0.1, resolution=(2, 2, 2))
+    with pytest.raises(InvalidArgumentError) as e:
+        ProbeGrid.fit(bounds, spacing=0.1, margin=-0.6)
+    assert e.value.argument == "margin"
+
+
+def test_million_probe_grid_is_cheap():
+    g = ProbeGrid.fit((np.zeros(3), np.ones(3) * 10), resolution=(100, 100, 100))
+    assert g.probe_count == 1_000_000
+    p = g.positions(np.array([0, 999_999]))
+    np.testing.assert_allclose(p, [[0.05, 0.05, 0.05], [9.95, 9.95, 9.95]])
