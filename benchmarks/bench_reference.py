@@ -92,6 +92,52 @@ def _replay(embree, log, threads: int) -> None:
             list(pool.map(run, log))
 
 
+def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None = None, repeats: int | None = None,
+        scenes=SCENES) -> list[dict]:
+    """Records ``{"benchmark": "reference", "scene", "impl", "threads", "value" (Mray/s), ...}``.
+
+    The reference's shaded rays/s (every Embree ray it casts over its whole wall time)
+    beside raw embreex replaying the same queries on as many threads, with
+    ``ratio_vs_embreex``. The reference runs on the CPU only, so ``device`` is ignored.
+    """
+    repeats = repeats or (1 if quick else 5)
+    point_count, spp = (32, 32) if quick else (512, 512)
+    thread_counts = list(threads or [1, 2])
+    rng = np.random.default_rng(0)
+    records = []
+    for name in scenes:
+        try:
+            from ._common import load_scene
+        except ImportError:  # pragma: no cover
+            from _common import load_scene
+        scene = load_scene(name)
+        points, normals = workload(scene, point_count, rng)
+        prepared = reference.prepare(scene)
+
+        def shade(th: int):
+            return reference.irradiance(prepared, points, normals, spp=spp, seed=1, threads=th, progress=False)
+
+        shade(1)  # warm-up
+        reference._ray_log = []
+        try:
+            est = shade(1)
+            log = reference._ray_log
+        finally:
+            reference._ray_log = None
+        rays = est.rays
+        common = {"benchmark": "reference", "scene": name, "points": point_count, "spp": spp, "rays": rays,
+                  "unit": "Mray/s"}
+        for th in thread_counts:
+            t_ref = _median_time(lambda: shade(th), repeats)
+            t_raw = _median_time(lambda: _replay(prepared.embree, log, th), repeats)
+            records.append({**common, "impl": "embreex replay", "threads": th, "seconds": t_raw,
+                            "value": rays / t_raw / 1e6})
+            records.append({**common, "impl": "reference", "threads": th, "seconds": t_ref,
+                            "value": rays / t_ref / 1e6, "paths_per_s": point_count * spp / t_ref,
+                            "ratio_vs_embreex": t_raw / t_ref})
+    return records
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a small workload (seconds)")

@@ -79,6 +79,37 @@ def bench(device_name: str, orders: list[int], samples: int, normals: int, repea
     return rows
 
 
+def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None = None, repeats: int | None = None,
+        orders=(2, 4)) -> list[dict]:
+    """Records ``{"benchmark": "sh_projection" | "sh_irradiance", "impl", "threads", "value", "unit", ...}``.
+
+    Warp on the CPU (one and two threads, or ``threads``) and, with ``device="cuda"``, on
+    CUDA; each Warp record carries ``ratio_vs_numpy`` against the float64 numpy record of
+    the same stage and order from the same run.
+    """
+    n = 20_000 if quick else 1_000_000
+    repeats = repeats or (3 if quick else 7)
+    rows = []
+    devices = ["cpu"] + ([device] if str(device).startswith("cuda") else [])
+    for k, dev in enumerate(devices):
+        part = bench(dev, list(orders), n, n, repeats)
+        if threads is not None and dev == "cpu":
+            part = [r for r in part if r["impl"].startswith("numpy") or r["threads"] in threads]
+        if k > 0:
+            part = [r for r in part if not r["impl"].startswith("numpy")]
+        rows += part
+    base = {(r["stage"], r["order"]): r["per_second"] for r in rows if r["impl"].startswith("numpy")}
+    records = []
+    for r in rows:
+        rec = {"benchmark": f"sh_{r['stage']}", "order": r["order"], "impl": r["impl"], "threads": r["threads"],
+               "count": r["count"], "seconds": r["seconds"], "value": r["per_second"] / 1e6,
+               "unit": "Msample/s" if r["stage"] == "projection" else "Mnormal/s"}
+        if not r["impl"].startswith("numpy"):
+            rec["ratio_vs_numpy"] = r["per_second"] / base[(r["stage"], r["order"])]
+        records.append(rec)
+    return records
+
+
 def print_table(rows: list[dict]) -> None:
     base = {(r["stage"], r["order"]): r["per_second"] for r in rows if r["impl"].startswith("numpy")}
     print(f"{'stage':<11} {'order':>5} {'implementation':<16} {'threads':>7} {'count':>9} "

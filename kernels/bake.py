@@ -527,3 +527,19 @@ def cast_rays_kernel(
     else:
         t_out[i] = RAY_FAR
         face_out[i] = -1
+
+
+@wp.kernel
+def cast_shadow_rays_kernel(
+    base: int,
+    mesh: wp.uint64,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    max_t: float,
+    occluded: wp.array(dtype=wp.int32),
+):
+    """Bare any-hit queries up to ``max_t`` (1 where occluded), for benchmarks."""
+    i = base + wp.tid()
+    occluded[i] = 0
+    if wp.mesh_query_ray_anyhit(mesh, origins[i], directions[i], max_t):
+        occluded[i] = 1

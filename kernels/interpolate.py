@@ -47,6 +47,7 @@ __all__ = [
     "vec8f",
     "TRILINEAR_FLOOR",
     "corner_weights",
+    "corner_weights_local",
     "lobe_vector",
     "blend_func",
     "blend2_func",
@@ -119,9 +120,14 @@ def corner_weights(vol: VolumeData, p: wp.vec3, n: wp.vec3, wo: wp.vec3):
 
     ``n`` unit surface normal, ``wo`` unit direction to the viewer (or zero). World frame.
     """
+    return corner_weights_local(vol, p, vol.to_local * n, wo)
+
+
+@wp.func
+def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
+    """:func:`corner_weights` with the normal already in the volume's frame (``nl = R^T n``)."""
     # everything in the volume's frame: lengths and dot products are unchanged by the rotation
     pl = vol.to_local * (p - vol.origin)
-    nl = vol.to_local * n
     pb = pl + nl * vol.normal_bias
     if vol.view_bias != 0.0:
         pb = pb + (vol.to_local * wo) * vol.view_bias
@@ -273,8 +279,8 @@ def irradiance_kernel(order: int):
         wo = wp.vec3(0.0)
         if has_view != 0:
             wo = wp.normalize(view_dirs[i])
-        idx, w = corner_weights(vol, points[i], n, wo)
-        y = wp.cw_mul(basis(vol.to_local * n), wp.static(lobe))
-        out[i] = blend(vol, idx, w, y)
+        nl = vol.to_local * n
+        idx, w = corner_weights_local(vol, points[i], nl, wo)
+        out[i] = blend(vol, idx, w, wp.cw_mul(basis(nl), wp.static(lobe)))
 
     return wp.kernel(query_irradiance, module="unique", enable_backward=False, name=f"query_irradiance_o{order}")

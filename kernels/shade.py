@@ -20,7 +20,7 @@ import functools
 import warp as wp
 
 from .brdf import reflect
-from .interpolate import VolumeData, blend2_func, blend_func, corner_weights, lobe_vector
+from .interpolate import VolumeData, blend2_func, blend_func, corner_weights_local, lobe_vector
 from .sh import sh_basis_func, sh_vector_type
 
 wp.set_module_options({"enable_backward": False})
@@ -101,8 +101,9 @@ def shade_point_func(order: int):
 
     def shade_point(vol: VolumeData, t: ShadeTables, p: wp.vec3, n: wp.vec3, wo: wp.vec3, base_color: wp.vec3,
                     rough: float, metallic: float, mode: int) -> wp.vec3:
-        idx, w = corner_weights(vol, p, n, wo)
-        ya = wp.cw_mul(basis(vol.to_local * n), wp.static(lobe))
+        nl = vol.to_local * n
+        idx, w = corner_weights_local(vol, p, nl, wo)
+        ya = wp.cw_mul(basis(nl), wp.static(lobe))
         if mode == MODE_IRRADIANCE or mode == MODE_DIFFUSE:
             e = blend(vol, idx, w, ya)
             if mode == MODE_IRRADIANCE:

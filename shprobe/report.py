@@ -282,8 +282,9 @@ _STATS_HEADER = ("| | points | median | mean | p90 | p95 | max | bias | noise al
 
 _FIXES = {
     "sh_truncation": "raise the SH order (see the encodings table) or window the coefficients",
-    "interpolation": "place probes closer together (see the spacing convergence) or add probes where the light "
-                     "changes fastest (near the emitters)",
+    "interpolation": "place probes closer together (see the spacing convergence), put the outer probes just "
+                     "inside the walls rather than half a cell away (`shprobe validate --layout walls` measures it), "
+                     "and add probes where the light changes fastest (near emitters and shadow edges)",
     "bake_noise": "trace more rays per probe (see the rays convergence)",
     "bake_bias": "raise the bake's bounce limit (bake --bounces)",
     "reference_noise": "raise the reference's samples per point (--spp): the measurement, not the volume, is short",
@@ -325,7 +326,7 @@ def _markdown(result, files: list[str], command: str | None) -> str:
         lines += [f"- **{f['study']}**: `{f['error']}`" for f in result.failures] + [""]
     lines += ["## Headline", "", "| target | measured | limit | result |", "|---|---:|---:|---|"]
     for c in result.checks:
-        verdict = "pass" if c.passed else f"**miss** by {_pct(c.value - c.limit)}"
+        verdict = "pass" if c.passed else f"**miss** by {100.0 * (c.value - c.limit):.1f} points"
         lines.append(f"| {c.name} | {_pct(c.value)} | {_pct(c.limit, 0)} | {verdict} |")
     if result.truncation:
         t = result.truncation["encodings"].get(f"L{vol['order']}")

@@ -1134,11 +1134,15 @@ def validate(
         scale = room / ((trunc or 0.0) + (bias or 0.0))
         trunc = None if trunc is None else trunc * scale
         bias = None if bias is None else bias * scale
-        notes.append(
-            f"the parts measured at probe centres (SH truncation {raw_trunc or 0.0:.3g}, bake bias {raw_bias or 0.0:.3g}) "
-            f"exceed what the noise leaves of the total at the query points ({room:.3g} of {ms_total:.3g}): the centres "
-            "see sharper light than the points they serve (e.g. probes beside an emitter), so they are scaled down "
-            "to fit and interpolation is shown as 0; read them as upper bounds")
+        if room > 0.0:
+            notes.append(
+                f"the parts measured at probe centres (SH truncation {raw_trunc or 0.0:.3g}, bake bias "
+                f"{raw_bias or 0.0:.3g}) exceed what the noise leaves of the total at the query points ({room:.3g} of "
+                f"{ms_total:.3g}): the centres see sharper light than the points they serve (e.g. probes beside an "
+                "emitter), so they are scaled down to fit and interpolation is shown as 0; read them as upper bounds")
+        else:
+            notes.append("the reference's and the bake's noise explain the whole error at the query points; the parts "
+                         "measured at probe centres are shown as 0")
     rest = max(0.0, ms_total - ms_ref - ms_bake - (trunc or 0.0) - (bias or 0.0))
     comp = {"reference_noise": ms_ref, "bake_noise": ms_bake, "sh_truncation": trunc, "bake_bias": bias,
             "interpolation": rest}

@@ -251,6 +251,16 @@ class ProbeVolume:
             "extra": self.metadata,
         }
 
+    def irradiance(self, points, normals, **options):
+        """Blended irradiance ``[N, 3]`` at ``points`` facing ``normals``.
+
+        Keyword options as :func:`shprobe.query.irradiance` (biases, validity, back-face and
+        visibility weights, device).
+        """
+        from .query import irradiance
+
+        return irradiance(self, points, normals, **options)
+
     def save(self, path: str | os.PathLike) -> Path:
         """Write the volume to ``path`` (``.npz``) atomically; returns the path."""
         arrays = {

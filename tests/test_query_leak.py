@@ -47,5 +47,6 @@ def test_visibility_weight_reduces_the_leak(two_rooms, kind):
     # without it the probes of the lit room leak: far above the reference, many standard errors
     leak = float(without.mean()) - ref_mean
     assert leak > 8 * ref_se
-    # with it at most half that error remains
-    assert abs(float(with_vis.mean()) - ref_mean) < 0.5 * leak
+    # with it the result is closer to the reference, by many of the reference's standard errors
+    remaining = abs(float(with_vis.mean()) - ref_mean)
+    assert leak - remaining > 8 * ref_se

@@ -12,11 +12,12 @@ from .._io import atomic_path
 from ..errors import ShprobeFileError
 
 
-def add_transport_options(parser) -> None:
+def add_transport_options(parser, *, spp_required: bool = True) -> None:
     """Options every reference estimate takes (shared with ``shprobe render --reference``)."""
     from ..reference import DEFAULT_MAX_DEPTH, Strategy
 
-    parser.add_argument("--spp", type=int, required=True, help="independent samples (paths) per point or pixel")
+    parser.add_argument("--spp", type=int, required=spp_required, default=None,
+                        help="independent samples (paths) per point or pixel")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--max-depth", type=int, default=DEFAULT_MAX_DEPTH,
                         help=f"most rays per path, 1 = direct light only (default {DEFAULT_MAX_DEPTH})")

@@ -1,7 +1,8 @@
 """``shprobe render``: images of a scene through a pinhole camera.
 
-``--reference`` renders with the Embree path tracer (the ground truth). The mode is an
-exclusive group so other renderers (probe-volume shading) join it as further modes.
+``--reference`` renders with the Embree path tracer (the ground truth); ``VOLUME --mode M``
+shades Warp primary rays from a baked probe volume (:mod:`shprobe.render`). The two are
+an exclusive group.
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ def register(subparsers) -> None:
     parser.add_argument("scene", metavar="SCENE", help="a built-in scene name (see `shprobe scene list`) or a path")
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--reference", action="store_true", help="the Embree reference path tracer (ground truth)")
+    from ..render import add_volume_arguments
+
+    add_volume_arguments(parser, mode)
     parser.add_argument("--camera", type=float, nargs=7, required=True,
                         metavar=("EYE_X", "EYE_Y", "EYE_Z", "TARGET_X", "TARGET_Y", "TARGET_Z", "FOV"),
                         help="eye and target positions (metres) and vertical field of view (degrees)")
@@ -30,11 +34,19 @@ def register(subparsers) -> None:
     parser.add_argument("--png", metavar="IMAGE.png", help="also write a tone-mapped PNG preview")
     parser.add_argument("--exposure", type=float, default=0.0, help="PNG exposure, stops (default 0)")
     parser.add_argument("--stderr", metavar="STDERR.exr", help="also write the per-pixel standard error as an EXR")
-    add_transport_options(parser)
+    add_transport_options(parser, spp_required=False)
     parser.set_defaults(func=_run)
 
 
 def _run(args) -> int:
+    if args.mode is not None:
+        from ..render import run_volume_render
+
+        return run_volume_render(args)
+    if args.spp is None:
+        raise InvalidArgumentError("--spp", "--reference needs --spp (paths per pixel)")
+    if args.volume is not None:
+        raise InvalidArgumentError("VOLUME", "a probe volume is shaded with --mode, not --reference")
     from .. import reference
     from ..camera import Camera
     from ..imageio import write_exr, write_png

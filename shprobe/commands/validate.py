@@ -110,7 +110,7 @@ def run(args) -> int:
     if result.leak is not None:
         print(f"leak into the dark room: {result.leak['leak']:.2%} of the lit room's irradiance")
     for c in result.checks:
-        status = "pass" if c.passed else f"MISS by {c.value - c.limit:.1%}"
+        status = "pass" if c.passed else f"MISS by {100.0 * (c.value - c.limit):.1f} points"
         print(f"  {c.name}: {c.value:.1%} (limit {c.limit:.0%}) {status}")
     if args.report:
         print(f"report: {args.report}/report.md")

@@ -1,0 +1,48 @@
+"""``shprobe bench``: the benchmark suite (Warp against embreex and numpy float64).
+
+The suite is the ``benchmarks`` folder of the source tree, installed as
+``shprobe.benchmarks``; from a source checkout whose package lacks it (an older editable
+install) it is taken from the checkout's ``benchmarks`` folder.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+from ..errors import ShprobeError
+
+
+def _suite():
+    try:
+        return importlib.import_module("shprobe.benchmarks.suite")
+    except ModuleNotFoundError as exc:
+        if exc.name not in ("shprobe.benchmarks", "shprobe.benchmarks.suite"):
+            raise
+    root = Path(__file__).resolve().parents[2]
+    if (root / "benchmarks" / "suite.py").is_file():
+        if str(root) not in sys.path:
+            sys.path.insert(0, str(root))
+        module = importlib.import_module("benchmarks.suite")
+        if Path(module.__file__).resolve().parent == root / "benchmarks":
+            return module
+    raise ShprobeError("the benchmark suite is not installed (shprobe.benchmarks) and no source checkout was found; "
+                       "run it from a shprobe source tree with `python -m benchmarks`")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="run the benchmark suite and print its table",
+                              description="Run every benchmark in one process (warm-up excluded, medians of "
+                              "repeats) and print a table; --json writes the figures with the machine.")
+    p.add_argument("--quick", action="store_true", help="tiny sizes (seconds)")
+    p.add_argument("--device", default="cpu", help="cpu, or cuda to add CUDA records where a GPU exists")
+    p.add_argument("--only", nargs="+", metavar="NAME", default=None,
+                   help="run only these benchmarks (trace bake sh query reference)")
+    p.add_argument("--repeats", type=int, default=None, help="timed repeats per figure (median reported)")
+    p.add_argument("--json", metavar="PATH", help="also write {machine, results} as JSON")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    return _suite().run_from_args(args)
