@@ -56,3 +56,13 @@ def hdri_path():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def z_limit(comparisons: int, family_alpha: float = 1e-3) -> float:
+    """|z| bound for ``comparisons`` independent z-scores at family-wise false-alarm rate
+    ``family_alpha`` (Sidak): one 4-sigma check is right for a handful of values, not for
+    hundreds of coefficients at once."""
+    from scipy.stats import norm
+
+    per_test = 1.0 - (1.0 - family_alpha) ** (1.0 / max(1, int(comparisons)))
+    return max(4.0, float(norm.isf(per_test / 2.0)))

@@ -16,6 +16,8 @@ from shprobe.imageio import read_exr
 from shprobe.scene import EnvironmentLight
 from shprobe.volume import ProbeState
 
+from conftest import z_limit
+
 ARRAYS = ("coefficients", "standard_error", "sample_count", "state", "offsets", "backface_fraction", "visibility")
 
 
@@ -146,7 +148,8 @@ def test_scene_with_sky_sun_or_leaks_matches_embree_reference(name):
     assert pick.size == 6
     ref = reference.probe_sh(scene, vol.positions()[pick], order=2, spp=8192, seed=5, max_depth=5)
     z = (vol.coefficients[pick] - ref.mean) / np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + ref.stderr**2)
-    assert np.all(np.abs(z) < 4), f"max |z| = {np.abs(z).max():.2f}"
+    limit = z_limit(z.size)  # 162 coefficients compared at once
+    assert np.all(np.abs(z) < limit), f"max |z| = {np.abs(z).max():.2f} (limit {limit:.2f})"
     assert 0.3 < np.mean(z**2) < 2.0
 
 
