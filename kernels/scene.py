@@ -57,6 +57,7 @@ import numpy as np
 import warp as wp
 
 from .latlong import TWO_PI, direction_to_latlong
+from .sampling import orthonormal_frame_b, orthonormal_frame_t
 
 __all__ = [
     "SceneData",
@@ -135,23 +136,6 @@ class EmitterSample:
 
 
 ONE_BELOW_ONE = wp.constant(0.99999994)  # largest float32 below 1
-
-
-@wp.func
-def orthonormal_frame_t(n: wp.vec3) -> wp.vec3:
-    """Tangent of Duff et al. (JCGT 2017) for unit ``n`` (as :func:`shprobe.scene.orthonormal_frame`)."""
-    sign = wp.where(n[2] >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + n[2])
-    b = n[0] * n[1] * a
-    return wp.vec3(1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0])
-
-
-@wp.func
-def orthonormal_frame_b(n: wp.vec3) -> wp.vec3:
-    sign = wp.where(n[2] >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + n[2])
-    b = n[0] * n[1] * a
-    return wp.vec3(b, sign + n[1] * n[1] * a, -n[1])
 
 
 @wp.func
