@@ -6,11 +6,12 @@
 ``metrics.json``        every number of the result
 ``report.md``           the headline figures against their targets, the tables, the figures
 ``reference.png``       the Embree reference render (tone-mapped)
-``probe.png``           the same view lit by the probe volume (emission + albedo / pi x E_probe)
+``probe.png``           the same view rendered from the probe volume (:func:`shprobe.render.render`, diffuse)
 ``error_heatmap.png``   per-pixel relative error of the two renders, with a colour bar
 ``scatter.png``         E_ref against E_probe (luminance) at the query points
 ``convergence.png``     error against rays per probe and against probe spacing
 ``probes.png``          probe positions and states over the scene, two projections
+``validity.png``        the render's view, surfaces coloured by the states of the probes they blend
 ``error_breakdown.png`` error by distance to the nearest surface and by encoding
 """
 
@@ -29,7 +30,7 @@ from .errors import InvalidArgumentError
 __all__ = ["write_report", "FIGURES"]
 
 FIGURES = ("reference.png", "probe.png", "error_heatmap.png", "scatter.png", "convergence.png", "probes.png",
-           "error_breakdown.png")
+           "validity.png", "error_breakdown.png")
 
 #: Colour-bar ceiling of the error heatmap (relative error).
 HEATMAP_MAX = 0.5
@@ -86,6 +87,10 @@ def _fig_renders(result, data, out: Path) -> list[str]:
     exposure = math.log2(0.18 / mean) if mean > 0 else 0.0
     write_png(out / "reference.png", ref, exposure=exposure)
     write_png(out / "probe.png", probe, exposure=exposure)
+    written = ["reference.png", "probe.png"]
+    if data.validity_image is not None:
+        write_png(out / "validity.png", data.validity_image, operator="clamp")
+        written.append("validity.png")
 
     plt = _pyplot()
     lr, lp = cv.luminance(ref), cv.luminance(probe)
@@ -100,7 +105,7 @@ def _fig_renders(result, data, out: Path) -> list[str]:
     axes[0].imshow(tonemap(ref, exposure=exposure))
     axes[0].set_title(f"reference (Embree, {result.images['spp']} spp)")
     axes[1].imshow(tonemap(probe, exposure=exposure))
-    axes[1].set_title("probe volume (emission + albedo/pi x E_probe)")
+    axes[1].set_title("probe volume (shprobe.render, diffuse mode)")
     im = axes[2].imshow(rel, cmap="inferno", vmin=0.0, vmax=HEATMAP_MAX)
     st = result.images["pixel_stats"]
     title = f"|probe - reference| / reference: median {_pct(st.median)}"
@@ -115,7 +120,7 @@ def _fig_renders(result, data, out: Path) -> list[str]:
         a.set_yticks([])
     fig.suptitle(f"{result.scene}: renders and their per-pixel luminance error")
     _save(fig, out / "error_heatmap.png")
-    return ["reference.png", "probe.png", "error_heatmap.png"]
+    return written + ["error_heatmap.png"]
 
 
 def _fig_scatter(result, data, out: Path) -> list[str]:
@@ -473,6 +478,8 @@ def _markdown(result, files: list[str], command: str | None) -> str:
         "convergence.png": "Error against rays per probe (left) and probe spacing (right), with the noise floors.",
         "error_breakdown.png": "Error by distance to the nearest surface (left) and by SH encoding (right).",
         "probes.png": "Probe positions coloured by state over the scene's triangles (emitters in gold).",
+        "validity.png": "The render's view with every surface coloured by the probes it blends: green all valid, "
+                        "yellow some relocated, red some invalid (shprobe.render validity mode).",
         "reference.png": "The reference render alone.",
         "probe.png": "The probe render alone (same exposure).",
     }
@@ -509,7 +516,7 @@ def write_report(result, directory: str | os.PathLike, *, command: str | None = 
     files += _fig_breakdown(result, out)
     files += _fig_probes(result, data, out)
     order = ["error_heatmap.png", "scatter.png", "convergence.png", "error_breakdown.png", "probes.png",
-             "reference.png", "probe.png"]
+             "validity.png", "reference.png", "probe.png"]
     shown = [f for f in order if f in files]
     _write_text(out / "metrics.json", result.to_json() + "\n")
     _write_text(out / "report.md", _markdown(result, shown, command))

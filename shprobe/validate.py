@@ -164,8 +164,8 @@ class ValidateSettings:
     """Width and height of the renders, pixels."""
     image_spp: int = 256
     """Reference paths per pixel of the reference render."""
-    image_aa: int = 16
-    """Jittered primary rays per pixel of the probe render."""
+    image_supersample: int = 4
+    """The probe render shoots ``k x k`` stratified primary rays per pixel (1..16)."""
     glossy_local: bool = True
     """Also shade the glossy points from the reference's SH at each point (a perfect probe there)."""
     glossy_sh_spp: int = 4096
@@ -185,7 +185,7 @@ class ValidateSettings:
 
     def __post_init__(self):
         for name in ("points", "spp", "rays", "truncation_probes", "truncation_normals", "truncation_spp",
-                     "probe_sh_spp", "glossy_points", "glossy_spp", "glossy_sh_spp", "image_spp", "image_aa"):
+                     "probe_sh_spp", "glossy_points", "glossy_spp", "glossy_sh_spp", "image_spp", "image_supersample"):
             object.__setattr__(self, name, _check_positive_int(name, getattr(self, name)))
         for name in ("order", "bounces", "seed"):
             v = getattr(self, name)
@@ -217,6 +217,8 @@ class ValidateSettings:
         if any(not 0.0 < s <= 1.0 for s in cs):
             raise InvalidArgumentError("convergence_spacing", f"fractions must lie in (0, 1], got {list(cs)}")
         object.__setattr__(self, "convergence_spacing", cs)
+        if self.image_supersample > 16:
+            raise InvalidArgumentError("image_supersample", f"must lie in [1, 16], got {self.image_supersample}")
         size = tuple(_check_positive_int("image_size", v) for v in self.image_size)
         if len(size) != 2:
             raise InvalidArgumentError("image_size", f"must be (width, height), got {self.image_size!r}")
@@ -228,7 +230,7 @@ class ValidateSettings:
         base = dict(points=400, spp=64, rays=256, truncation_probes=4, truncation_normals=16, truncation_spp=64,
                     probe_sh_spp=2048, glossy_points=32, glossy_spp=32, glossy_sh_spp=256, convergence_rays=(64, 256),
                     convergence_spacing=(1.0 / 4.0, 1.0 / 6.0), spacing_fraction=1.0 / 6.0, image_size=(32, 32),
-                    image_spp=8, image_aa=1, quick_sizes=True)
+                    image_spp=8, image_supersample=1, quick_sizes=True)
         base.update(overrides)
         return cls(**base)
 
@@ -789,6 +791,8 @@ class ValidationData:
     reference_image: np.ndarray | None = None
     reference_image_stderr: np.ndarray | None = None
     probe_image: np.ndarray | None = None
+    validity_image: np.ndarray | None = None
+    """Surfaces coloured by the states of the probes they blend (:class:`shprobe.render.RenderMode` VALIDITY)."""
     camera: Any = None
 
 
@@ -812,30 +816,6 @@ def _jsonable(x):
 
 
 # --------------------------------------------------------------------------- the studies
-
-
-def _render_probe(prepared, scene, volume, camera, *, aa: int, seed: int, device) -> np.ndarray:
-    """Image ``[H, W, 3]``: emission plus ``albedo / pi * E_probe`` at the first hit of jittered primary rays."""
-    from .query import irradiance
-
-    rng = np.random.default_rng(seed)
-    pixels = np.repeat(np.arange(camera.pixel_count), aa)
-    offsets = rng.uniform(size=(pixels.size, 2)) if aa > 1 else None
-    o, d = camera.generate_rays(pixels, offsets)
-    tri, t = _first_hits(prepared, o, d)
-    out = np.zeros((pixels.size, 3))
-    hit = tri >= 0
-    if scene.environment is not None and (~hit).any():
-        out[~hit] = scene.environment.radiance(d[~hit])
-    if hit.any():
-        th = tri[hit]
-        n = prepared.normal[th]
-        n = np.where((np.einsum("ij,ij->i", n, d[hit]) > 0.0)[:, None], -n, n)
-        diag = float(np.linalg.norm(np.subtract(*scene.bounds)))
-        x = o[hit] + t[hit, None] * d[hit] + 1e-3 * diag * n
-        e = np.asarray(irradiance(volume, x, n, device=device), np.float64)
-        out[hit] = prepared.emission[th] + prepared.albedo[th] / np.pi * e
-    return out.reshape(camera.height, camera.width, aa, 3).mean(axis=2)
 
 
 def _probe_centre_study(prepared, volume: ProbeVolume, query: QueryPoints, floor_mean: float,
@@ -1239,9 +1219,14 @@ def validate(
     def image_study() -> dict:
         camera = default_camera(scene, s.image_size)
         est = reference.render(prepared, camera, spp=s.image_spp, seed=s.seed + 300, progress=False)
-        probe_img = _render_probe(prepared, scene, volume, camera, aa=s.image_aa, seed=s.seed + 301, device=device)
+        from .render import render as render_volume
+
+        # emission + albedo / pi x E_probe: the reference's transport is Lambertian only
+        probe_img = np.asarray(render_volume(scene, volume, camera, mode="diffuse", supersample=s.image_supersample,
+                                             device=device), np.float64)
+        validity_img = np.asarray(render_volume(scene, volume, camera, mode="validity", device=device), np.float64)
         renders.update(reference_image=est.mean, reference_image_stderr=est.stderr, probe_image=probe_img,
-                       camera=camera)
+                       validity_image=validity_img, camera=camera)
         lr, lp = cv.luminance(est.mean).reshape(-1), cv.luminance(probe_img).reshape(-1)
         st = error_stats(lp, lr, luminance_stderr(est.stderr).reshape(-1), eps=s.eps)
         return {"width": camera.width, "height": camera.height, "spp": s.image_spp, "eye": list(camera.eye),

@@ -64,7 +64,7 @@ def run(args) -> int:
     if args.bounces is not None and args.bounces < 0:
         raise InvalidArgumentError("--bounces", f"must be a non-negative integer, got {args.bounces}")
     if args.volume is not None:
-        given = [f"--{k}" for k in ("spacing", "rays", "order", "layout") if getattr(args, k) is not None]
+        given = [f"--{k}" for k in ("spacing", "rays", "order", "bounces", "layout") if getattr(args, k) is not None]
         if given:
             raise InvalidArgumentError(given[0], "sets the bake, which --volume replaces; give one or the other")
     device = resolve_device(args.device)
