@@ -178,5 +178,15 @@ def launch_split(
         lo, hi = int(bounds[k]), int(bounds[k + 1])
         wp.launch(kernel, dim=hi - lo, inputs=[lo, *inputs], outputs=list(outputs), device=device)
 
-    with ThreadPoolExecutor(max_workers=n_chunks) as pool:
-        list(pool.map(run, range(n_chunks)))
+    list(_pool(n_chunks).map(run, range(n_chunks)))
+
+
+_pools: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """A long-lived pool per size: starting threads per launch costs milliseconds."""
+    pool = _pools.get(workers)
+    if pool is None:
+        pool = _pools.setdefault(workers, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="shprobe-launch"))
+    return pool
