@@ -164,7 +164,8 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
     rays per probe (``quick``: 3^3 / 4^3 probes, 16 rays). Warp on the CPU with one thread
     and every core (``threads`` overrides), and on CUDA with ``device="cuda"``. CPU records
     carry ``ratio_vs_embreex``: path segments/s over embreex's rays/s on the bake's ray mix
-    (:func:`embree_anchor`) at the same thread count, measured in the same run.
+    (:func:`embree_anchor`) at the same thread count, measured in the same run; CUDA records
+    carry it against embreex on two threads (``ratio_anchor`` names the anchor).
     """
     try:
         from .bench_trace import bake_grid
@@ -200,9 +201,11 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
                    "probes": grid.probe_count, "rays_per_probe": rays_per_probe, "bounces": bounces,
                    "seconds": t, "probe_rays": rays, "segments": segs, "probe_rays_per_s": rays / t,
                    "value": segs / t / 1e6, "unit": "Mseg/s"}
-            if th in anchors:
-                rec["embreex_mix_rays_per_s"] = anchors[th]["rays_per_s"]
-                rec["ratio_vs_embreex"] = (segs / t) / anchors[th]["rays_per_s"]
+            anchor = th if th in anchors else (max(anchors) if dev.is_cuda else None)
+            if anchor is not None:
+                rec["embreex_mix_rays_per_s"] = anchors[anchor]["rays_per_s"]
+                rec["ratio_vs_embreex"] = (segs / t) / anchors[anchor]["rays_per_s"]
+                rec["ratio_anchor"] = f"embreex x{anchor}"
             records.append(rec)
         for th, a in anchors.items():
             records.append({"benchmark": "bake", "scene": name, "impl": "embreex ray mix", "threads": th,

@@ -103,13 +103,14 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
     repeats = repeats or (1 if quick else 5)
     point_count, spp = (32, 32) if quick else (512, 512)
     thread_counts = list(threads or [1, 2])
+    try:
+        from ._common import load_scene
+    except ImportError:  # pragma: no cover - run as a script
+        from _common import load_scene
+
     rng = np.random.default_rng(0)
     records = []
     for name in scenes:
-        try:
-            from ._common import load_scene
-        except ImportError:  # pragma: no cover
-            from _common import load_scene
         scene = load_scene(name)
         points, normals = workload(scene, point_count, rng)
         prepared = reference.prepare(scene)

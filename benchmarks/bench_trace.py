@@ -10,7 +10,9 @@ and identical for every implementation:
 * ``shadow``: any-hit queries from the same points towards a fixed sun direction
   (``wp.mesh_query_ray_anyhit`` against Embree's ``OCCLUDED``).
 
-Warp runs on the CPU with one thread and every core (``launch_split``), embreex with one
+Warp runs on the CPU with one thread and every core (``launch_split``), on the bake's CPU
+BVH (SAH, :data:`shprobe.bake.CPU_BVH_LEAF_SIZE` triangles per leaf) and on Warp's default
+leaf size of 4 beside it; embreex with one
 and two threads (a pool of ``EmbreeScene.run`` calls on chunks, which release the GIL),
 and with ``--device cuda`` Warp on CUDA with the ``lbvh`` and ``sah`` BVHs. Each record
 of Warp on the CPU carries ``ratio_vs_embreex``: its rays/s over embreex's at the same
@@ -36,6 +38,8 @@ except ImportError:  # pragma: no cover - run as a script
 
 SCENES = ("cornell_box", "box_field")
 RAY_KINDS = ("probe", "bounce", "shadow")
+#: ``wp.Mesh``'s leaf size for "sah" when none is given.
+WARP_DEFAULT_LEAF_SIZE = 4
 SUN_DIRECTION = np.array([0.3, 0.9, 0.2]) / np.linalg.norm([0.3, 0.9, 0.2])
 
 
@@ -156,7 +160,12 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
         grid = bake_grid(name, scene, quick)
         embree = _Embree(scene)
         rays = make_rays(scene, grid, rays_per_probe, embree)
-        meshes = {("cpu", "sah"): scene.to_warp(cpu, bvh_constructor="sah")}
+        from shprobe.bake import CPU_BVH_LEAF_SIZE
+
+        # the bake's CPU BVH, and Warp's default leaf size beside it
+        cpu_leaves = sorted({CPU_BVH_LEAF_SIZE, WARP_DEFAULT_LEAF_SIZE})
+        meshes = {("cpu", f"sah/leaf{leaf}"): scene.to_warp(cpu, bvh_constructor="sah", leaf_size=leaf)
+                  for leaf in cpu_leaves}
         if cuda is not None:
             for ctor in ("lbvh", "sah"):
                 meshes[("cuda", ctor)] = scene.to_warp(cuda, bvh_constructor=ctor)
@@ -169,12 +178,14 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
                 t = time_embree(embree, kind, rays[kind], th, repeats)
                 embree_rate[th] = n / t
                 records.append({**common, "impl": "embreex", "threads": th, "seconds": t, "value": n / t / 1e6})
-            for th in warp_threads:
-                t = time_warp(meshes[("cpu", "sah")].mesh.id, kind, rays[kind], cpu, th, repeats)
-                rec = {**common, "impl": "warp cpu sah", "threads": th, "seconds": t, "value": n / t / 1e6}
-                if th in embree_rate:
-                    rec["ratio_vs_embreex"] = (n / t) / embree_rate[th]
-                records.append(rec)
+            for leaf in cpu_leaves:
+                for th in warp_threads:
+                    t = time_warp(meshes[("cpu", f"sah/leaf{leaf}")].mesh.id, kind, rays[kind], cpu, th, repeats)
+                    rec = {**common, "impl": f"warp cpu sah/leaf{leaf}", "threads": th, "seconds": t,
+                           "value": n / t / 1e6, "leaf_size": leaf, "bake_bvh": leaf == CPU_BVH_LEAF_SIZE}
+                    if th in embree_rate:
+                        rec["ratio_vs_embreex"] = (n / t) / embree_rate[th]
+                    records.append(rec)
             for (dev_name, ctor), ws in meshes.items():
                 if dev_name != "cuda":
                     continue
@@ -188,11 +199,11 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
 
 
 def print_table(records: list[dict]) -> None:
-    print(f"{'scene':<12} {'rays':<7} {'count':>9} {'implementation':<16} {'threads':>7} {'Mray/s':>9} {'vs embreex':>10}")
+    print(f"{'scene':<12} {'rays':<7} {'count':>9} {'implementation':<18} {'threads':>7} {'Mray/s':>9} {'vs embreex':>10}")
     for r in records:
         ratio = f"{r['ratio_vs_embreex']:.2f}x" if "ratio_vs_embreex" in r else ""
         th = "-" if r["threads"] == 0 else str(r["threads"])
-        print(f"{r['scene']:<12} {r['rays']:<7} {r['count']:>9} {r['impl']:<16} {th:>7} {r['value']:>9.3f} {ratio:>10}")
+        print(f"{r['scene']:<12} {r['rays']:<7} {r['count']:>9} {r['impl']:<18} {th:>7} {r['value']:>9.3f} {ratio:>10}")
 
 
 def main(argv=None) -> int:

@@ -104,7 +104,7 @@ def _what(r: dict) -> str:
 
 
 def format_table(records: list[dict]) -> str:
-    lines = [f"{'benchmark':<14} {'case':<22} {'implementation':<16} {'threads':>7} {'value':>10} {'unit':<10} "
+    lines = [f"{'benchmark':<14} {'case':<22} {'implementation':<18} {'threads':>7} {'value':>10} {'unit':<10} "
              f"{'seconds':>9} {'ratio':>14}"]
     for r in records:
         ratio = ""
@@ -114,8 +114,25 @@ def format_table(records: list[dict]) -> str:
             ratio = f"{r['ratio_vs_numpy']:.1f}x numpy"
         th = "-" if not r.get("threads") else str(r["threads"])
         sec = f"{r['seconds']:.4f}" if "seconds" in r else ""
-        lines.append(f"{r['benchmark']:<14} {_what(r):<22} {r['impl']:<16} {th:>7} {r['value']:>10.4g} "
+        lines.append(f"{r['benchmark']:<14} {_what(r):<22} {r['impl']:<18} {th:>7} {r['value']:>10.4g} "
                      f"{r['unit']:<10} {sec:>9} {ratio:>14}")
+    return "\n".join(lines)
+
+
+def format_markdown(records: list[dict]) -> str:
+    """The table as Markdown (what ``benchmarks/RESULTS.md`` holds)."""
+    lines = ["| benchmark | case | implementation | threads | value | unit | seconds | ratio |",
+             "|---|---|---|---:|---:|---|---:|---:|"]
+    for r in records:
+        ratio = ""
+        if "ratio_vs_embreex" in r:
+            ratio = f"{r['ratio_vs_embreex']:.2f}x embreex"
+        elif "ratio_vs_numpy" in r:
+            ratio = f"{r['ratio_vs_numpy']:.1f}x numpy"
+        th = "-" if not r.get("threads") else str(r["threads"])
+        sec = f"{r['seconds']:.4f}" if "seconds" in r else ""
+        lines.append(f"| {r['benchmark']} | {_what(r)} | {r['impl']} | {th} | {r['value']:.4g} | {r['unit']} | {sec} "
+                     f"| {ratio} |")
     return "\n".join(lines)
 
 
@@ -126,6 +143,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--only", nargs="+", choices=BENCHMARKS, default=None, help="run only these benchmarks")
     p.add_argument("--repeats", type=int, default=None, help="timed repeats per figure (median reported)")
     p.add_argument("--json", metavar="PATH", help="also write {machine, results} as JSON")
+    p.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
 
 
 def run_from_args(args) -> int:
@@ -135,6 +153,10 @@ def run_from_args(args) -> int:
 
         raise InvalidArgumentError("repeats", f"must be at least 1, got {args.repeats}")
     os.environ.setdefault("SHPROBE_WARP_LOG", "error")
+    if args.device != "cpu":
+        from shprobe._arrays import resolve_device
+
+        resolve_device(args.device)  # no such device: one clear error before any benchmark runs
     doc = run(quick=args.quick, device=args.device, only=args.only, repeats=args.repeats)
     m = doc["machine"]
     print(f"\n{m['cpu_model']} ({m['cpu_cores']} cores), GPU {m['gpu'] or 'none'}, warp-lang {m['warp_lang']}, "
@@ -145,6 +167,11 @@ def run_from_args(args) -> int:
 
         with atomic_path(args.json) as tmp:
             tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    if getattr(args, "markdown", None):
+        from shprobe._io import atomic_path
+
+        with atomic_path(args.markdown) as tmp:
+            tmp.write_text(format_markdown(doc["results"]) + "\n")
     return 1 if doc["errors"] else 0
 
 

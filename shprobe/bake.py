@@ -54,6 +54,10 @@ from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume, read_npz, write_n
 
 __all__ = ["BakeSettings", "BakeProgress", "BakeInterrupted", "bake", "dilate", "sky_scene"]
 
+#: BVH leaf size of CPU bakes: 3 triangles per leaf traced 5-13 % faster than Warp's
+#: default of 4 on box_field and about 35 % faster on the Cornell box (docs/performance.md).
+CPU_BVH_LEAF_SIZE = 3
+
 CHECKPOINT_FORMAT = "shprobe.bake_checkpoint"
 CHECKPOINT_VERSION = 1
 MAX_BAKE_ORDER = 8
@@ -551,10 +555,18 @@ def _stderr(csum: np.ndarray, csq: np.ndarray, passes) -> np.ndarray:
     return np.sqrt(var / n)
 
 
+#: CPU bricks hold at least this many probes: every brick and pass ends in a join of the
+#: launch threads, so small bricks leave cores idle (a 729-probe Cornell bake on 2 threads
+#: ran 2x faster as one brick than as 64-probe bricks; docs/performance.md).
+CPU_MIN_BRICK = 4096
+#: ... and at most this many (about 110 MB of per-ray buffers at 64 rays per pass).
+CPU_MAX_BRICK = 16384
+
+
 def _default_brick_size(probe_count: int, device) -> int:
     if device.is_cuda:
         return max(65536, -(-probe_count // 16))
-    return int(min(max(64, -(-probe_count // 16)), max(4096, -(-probe_count // 256))))
+    return int(min(max(CPU_MIN_BRICK, -(-probe_count // 16)), CPU_MAX_BRICK))
 
 
 def bake(
@@ -587,13 +599,17 @@ def bake(
     keywords ``rays_per_probe``, ``bounces``, ``order``, ``seed``, ``target_error`` and any
     other :class:`BakeSettings` field given here overriding it. Runtime options:
     ``device`` ("cpu", "cuda", ...), ``threads`` (CPU launch threads, default every core),
-    ``brick_size`` (probes per brick), ``checkpoint`` (a directory for finished bricks),
+    ``brick_size`` (probes per brick; CPU default: a 16th of the volume within
+    [:data:`CPU_MIN_BRICK`, :data:`CPU_MAX_BRICK`]), ``checkpoint`` (a directory for finished bricks),
     ``resume`` (reuse the bricks found there), ``keep_checkpoint`` (else it is removed when
     the bake completes), ``progress`` (called with a :class:`BakeProgress` after every pass;
     an exception raised there aborts the bake, finished bricks stay in the checkpoint),
     ``stop_after_bricks`` (raise :class:`BakeInterrupted` after baking that many bricks),
-    ``bvh_constructor``/``leaf_size`` (``wp.Mesh`` BVH options; default "sah" on CPU,
-    "lbvh" on CUDA). Returns a :class:`~shprobe.volume.ProbeVolume`.
+    ``bvh_constructor``/``leaf_size`` (``wp.Mesh`` BVH options; default "sah" with
+    :data:`CPU_BVH_LEAF_SIZE` triangles per leaf on CPU, "lbvh" with Warp's leaf size on
+    CUDA; the BVH decides which of two triangles a ray grazing their shared edge hits, so
+    another BVH may change a few rays' paths and hence the result's last bits). Returns a
+    :class:`~shprobe.volume.ProbeVolume`.
     """
     if not isinstance(grid, ProbeGrid):
         raise InvalidArgumentError("grid", f"must be a ProbeGrid, got {type(grid).__name__}")
@@ -612,6 +628,8 @@ def bake(
     dev = resolve_device(device)
     if bvh_constructor is None:
         bvh_constructor = "lbvh" if dev.is_cuda else "sah"
+    if leaf_size is None and not dev.is_cuda:
+        leaf_size = CPU_BVH_LEAF_SIZE
     n = grid.probe_count
     if brick_size is None:
         brick_size = _default_brick_size(n, dev)

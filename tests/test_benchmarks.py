@@ -58,7 +58,7 @@ def test_trace_ratios_pair_equal_thread_counts(quick_doc):
     warp_cpu = [r for r in trace if r["impl"].startswith("warp cpu")]
     assert {r["scene"] for r in warp_cpu} == {"cornell_box", "box_field"}
     assert {r["rays"] for r in warp_cpu} == {"probe", "bounce", "shadow"}
-    paired = 0
+    paired = 0  # per BVH leaf size
     for r in warp_cpu:
         anchor = embree.get((r["scene"], r["rays"], r["threads"]))
         if anchor is None:
@@ -67,7 +67,7 @@ def test_trace_ratios_pair_equal_thread_counts(quick_doc):
         assert r["count"] == anchor["count"]
         assert r["ratio_vs_embreex"] == pytest.approx(r["value"] / anchor["value"], rel=1e-9)
         paired += 1
-    assert paired >= 12  # 2 scenes x 3 ray kinds x threads 1 (and 2 where there are two cores)
+    assert paired >= 12  # 2 scenes x 3 ray kinds x BVH leaf sizes x threads 1 (and 2)
 
 
 def test_bake_records_count_work(quick_doc):
@@ -78,6 +78,10 @@ def test_bake_records_count_work(quick_doc):
         assert r["segments"] >= r["probe_rays"]
         assert r["value"] == pytest.approx(r["segments"] / r["seconds"] / 1e6, rel=1e-9)
         if r["threads"] in (1, 2):
+            mix = [m for m in quick_doc["results"] if m["benchmark"] == "bake" and m["impl"] == "embreex ray mix"
+                   and m["scene"] == r["scene"] and m["threads"] == r["threads"]]
+            assert len(mix) == 1 and r["ratio_anchor"] == f"embreex x{r['threads']}"
+            assert mix[0]["value"] == pytest.approx(r["embreex_mix_rays_per_s"] / 1e6, rel=1e-9)
             assert r["ratio_vs_embreex"] == pytest.approx(r["value"] * 1e6 / r["embreex_mix_rays_per_s"], rel=1e-9)
 
 
@@ -149,3 +153,23 @@ def test_bad_repeats_is_one_line_error(capsys):
     rc = cli.main(["bench", "--quick", "--only", "sh", "--repeats", "0"])
     err = capsys.readouterr().err
     assert rc == 2 and "repeats" in err and len(err.strip().splitlines()) == 1
+
+
+def test_markdown_table(tmp_path, capsys):
+    path = tmp_path / "table.md"
+    rc = cli.main(["bench", "--quick", "--only", "sh", "--repeats", "1", "--markdown", str(path)])
+    capsys.readouterr()
+    assert rc == 0
+    lines = path.read_text().splitlines()
+    assert lines[0].startswith("| benchmark |")
+    rows = [line for line in lines[2:] if line.startswith("| sh_")]
+    assert len(rows) == len(lines) - 2 >= 6  # numpy and Warp rows for projection and irradiance
+
+
+def test_missing_cuda_device_is_one_line_error(capsys):
+    if wp.get_cuda_device_count() > 0:
+        pytest.skip("a CUDA device is present")
+    rc = cli.main(["bench", "--quick", "--only", "sh", "--device", "cuda"])
+    err = capsys.readouterr().err
+    lines = [line for line in err.strip().splitlines() if line.startswith("shprobe bench")]
+    assert rc == 2 and len(lines) == 1 and "cuda" in lines[0]

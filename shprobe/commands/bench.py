@@ -41,6 +41,7 @@ def register(subparsers) -> None:
                    help="run only these benchmarks (trace bake sh query reference)")
     p.add_argument("--repeats", type=int, default=None, help="timed repeats per figure (median reported)")
     p.add_argument("--json", metavar="PATH", help="also write {machine, results} as JSON")
+    p.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
     p.set_defaults(func=_run)
 
 
