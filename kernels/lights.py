@@ -18,12 +18,11 @@ from .scene import (  # noqa: F401
     env_radiance,
     env_sample,
     in_sun_cone,
-    orthonormal_frame_b,
-    orthonormal_frame_t,
     sun_pdf,
     sun_radiance,
     sun_sample,
 )
+from .sampling import orthonormal_frame_b, orthonormal_frame_t
 
 __all__ = [
     "DirectionSample",

@@ -43,8 +43,8 @@ counter-clockwise front normal; emission is two-sided, so weigh by ``|cos|``),
 ``radiance``, ``pdf_area``, ``triangle``); ``emitter_pdf_area(scene, tri) -> float``;
 ``surface_albedo(scene, tri)``, ``surface_emission(scene, tri)``,
 ``triangle_normal(scene, tri)``; ``cdf_search(cdf, offset, n, u) -> int``,
-``cdf_search_row`` and ``cdf_fraction`` for piecewise-constant tables;
-``orthonormal_frame_t/_b(n)``. :mod:`shprobe.kernels.lights` re-exports the light ones.
+``cdf_search_row`` and ``cdf_fraction`` for piecewise-constant tables (frames around a normal
+are in :mod:`shprobe.kernels.sampling`). :mod:`shprobe.kernels.lights` re-exports the light ones.
 
 Precision: tables are float32 here and float64 in numpy, so a uniform within ~1e-7 of a
 CDF edge may pick the neighbouring bin; ``in_sun_cone`` compares float32 cosines, which
@@ -57,7 +57,6 @@ import numpy as np
 import warp as wp
 
 from .latlong import TWO_PI, direction_to_latlong
-from .sampling import orthonormal_frame_b, orthonormal_frame_t
 
 __all__ = [
     "SceneData",

@@ -19,6 +19,7 @@ __all__ = [
     "resolve_device",
     "check_array",
     "check_directions",
+    "device_vec3_view",
     "to_warp",
     "to_numpy",
     "cpu_thread_count",
@@ -121,6 +122,18 @@ def check_directions(name: str, x: Any, *, normalize: bool = True, dtype=np.floa
     if normalize:
         d = d / n[:, None]
     return d.astype(dtype, copy=False)
+
+
+def device_vec3_view(x: Any, device: wp.context.Device) -> wp.array | None:
+    """``x`` as a vec3 array without a copy, if it is a contiguous float32 Warp array on
+    ``device`` (``[N]`` vec3 or ``[N, 3]`` float32); else None."""
+    if not is_warp_array(x) or x.device != device or not x.is_contiguous:
+        return None
+    if x.dtype == wp.vec3 and x.ndim == 1:
+        return x
+    if x.dtype == wp.float32 and x.ndim == 2 and x.shape[1] == 3:
+        return x.view(wp.vec3)
+    return None
 
 
 def to_warp(x: Any, dtype, device: wp.context.Device) -> wp.array:

@@ -474,7 +474,7 @@ class _Baker:
 
     def brick(self, start: int, stop: int, report: Callable[[float], None]) -> dict:
         """Bake probes ``start .. stop-1``: the per-probe result arrays of the brick."""
-        s, kb, dev = self.s, self.kb, self.device
+        s, dev = self.s, self.device
         n = stop - start
         nc = s.coeff_count
         lattice = self.grid.positions(np.arange(start, stop)).astype(np.float64)

@@ -31,7 +31,7 @@ import numpy as np
 import warp as wp
 
 from . import conventions as cv
-from ._arrays import check_array, is_warp_array, launch_split, resolve_device
+from ._arrays import check_array, device_vec3_view as _device_vec3, is_warp_array, launch_split, resolve_device
 from .errors import InvalidArgumentError
 from .kernels import interpolate as kint
 from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume
@@ -176,16 +176,6 @@ def default_biases(volume, normal_bias, view_bias, *, visibility: bool, has_view
 
 
 # --------------------------------------------------------------------------- input handling
-
-
-def _device_vec3(x: Any, dev) -> wp.array | None:
-    if not is_warp_array(x) or x.device != dev or not x.is_contiguous:
-        return None
-    if x.dtype == wp.vec3 and x.ndim == 1:
-        return x
-    if x.dtype == wp.float32 and x.ndim == 2 and x.shape[1] == 3:
-        return x.view(wp.vec3)
-    return None
 
 
 def check_points(name: str, x: Any, count: int | None = None, *, nonzero: bool = False) -> np.ndarray:

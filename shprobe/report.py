@@ -305,7 +305,6 @@ _NAMES = {
 
 
 def _markdown(result, files: list[str], command: str | None) -> str:
-    lum = result.irradiance.luminance
     vol = result.volume
     g = vol["grid"]
     lines = [f"# Probe volume validation: {result.scene}", ""]

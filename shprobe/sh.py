@@ -27,7 +27,15 @@ import numpy as np
 import warp as wp
 
 from . import conventions as cv
-from ._arrays import check_array, check_directions, is_warp_array, launch_split, resolve_device, to_warp
+from ._arrays import (
+    check_array,
+    check_directions,
+    device_vec3_view as _device_vec3,
+    is_warp_array,
+    launch_split,
+    resolve_device,
+    to_warp,
+)
 from .errors import InvalidArgumentError
 from .kernels import sh as ksh
 
@@ -136,17 +144,6 @@ def _check_coeffs(coeffs: Any, name: str = "coeffs") -> tuple[np.ndarray, int, b
     if a.shape[1] == 0:
         raise InvalidArgumentError(name, "has no channels")
     return a, order_of(a.shape[0], name), flat
-
-
-def _device_vec3(x: Any, dev) -> wp.array | None:
-    """``x`` as a vec3 array without a copy, if it is a contiguous float32 Warp array on ``dev``."""
-    if not is_warp_array(x) or x.device != dev or not x.is_contiguous:
-        return None
-    if x.dtype == wp.vec3 and x.ndim == 1:
-        return x
-    if x.dtype == wp.float32 and x.ndim == 2 and x.shape[1] == 3:
-        return x.view(wp.vec3)
-    return None
 
 
 def _device_f32(x: Any, dev, ndim: int) -> wp.array | None:

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from ._arrays import check_array, is_warp_array, launch_split, resolve_device
+from ._arrays import check_array, device_vec3_view, is_warp_array, launch_split, resolve_device
 from ._io import atomic_path
 from .errors import InvalidArgumentError
 from .kernels import dfg as kdfg
@@ -417,7 +417,7 @@ def shade(
     glossy_model = _enum(GlossyModel, glossy_model, "glossy_model")
     chunk_size = q._check_chunk(chunk_size)
     dev = q._device_for(device, points, normals, view_dirs, base_color)
-    fast = [q._device_vec3(x, dev) for x in (points, normals, view_dirs, base_color)]
+    fast = [device_vec3_view(x, dev) for x in (points, normals, view_dirs, base_color)]
     scalars = [x if is_warp_array(x) and x.device == dev and x.dtype == wp.float32 and x.ndim == 1 else None
                for x in (roughness, metallic)]
     warp_out = all(f is not None for f in fast) and all(s is not None for s in scalars)
