@@ -109,6 +109,8 @@ def run(args) -> int:
           f"(reference noise alone {lum.noise_mean_abs:.1%})")
     if result.leak is not None:
         print(f"leak into the dark room: {result.leak['leak']:.2%} of the lit room's irradiance")
+    if args.quick and result.checks:
+        print("  (--quick sizes: the figures below carry the noise shown above; the limits are for full runs)")
     for c in result.checks:
         status = "pass" if c.passed else f"MISS by {100.0 * (c.value - c.limit):.1f} points"
         print(f"  {c.name}: {c.value:.1%} (limit {c.limit:.0%}) {status}")
