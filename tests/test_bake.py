@@ -128,7 +128,7 @@ def test_cornell_box_matches_embree_reference(cornell):
     ref = reference.probe_sh(cornell, vol.positions()[pick], order=2, spp=8192, seed=5, max_depth=6)
     combined = np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + ref.stderr**2)
     z = (vol.coefficients[pick] - ref.mean) / combined
-    assert np.all(np.abs(z) < 4), f"max |z| = {np.abs(z).max():.2f}"
+    assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
     # the errors are honest as a whole, too: mean z^2 near 1 (162 values, loosely correlated)
     assert 0.3 < np.mean(z**2) < 2.0
     # and the comparison resolves the signal
@@ -169,7 +169,7 @@ def test_rotated_volume_with_geometry_matches_rotated_reference(cornell):
         sl = slice(l * l, (l + 1) ** 2)
         band_err[:, sl] = np.sqrt((ref.stderr[:, sl] ** 2).sum(axis=1, keepdims=True))
     z = (vol.coefficients[pick] - turned) / np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + band_err**2)
-    assert np.all(np.abs(z) < 4), f"max |z| = {np.abs(z).max():.2f}"
+    assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
     # and the frame matters: unturned, the reference disagrees
     z_world = (vol.coefficients[pick] - ref.mean) / np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + band_err**2)
     assert np.abs(z_world).max() > 10
@@ -269,7 +269,7 @@ def test_bake_on_device_agrees_with_cpu(cornell, device):
     assert both.sum() >= 6
     z = (a.coefficients[both] - b.coefficients[both]) / np.sqrt(
         a.standard_error[both].astype(np.float64) ** 2 + b.standard_error[both].astype(np.float64) ** 2)
-    assert np.all(np.abs(z) < 4), f"max |z| {np.abs(z).max():.2f}"
+    assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
 
 
 # -- checkpoints and resume ----------------------------------------------------------------
@@ -432,7 +432,7 @@ def test_cornell_box_order4_many_probes_matches_reference(cornell):
     pick = valid[np.linspace(0, valid.size - 1, 12).round().astype(int)]
     ref = reference.probe_sh(cornell, vol.positions()[pick], order=4, spp=32768, seed=8, max_depth=7)
     z = (vol.coefficients[pick] - ref.mean) / np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + ref.stderr**2)
-    assert np.all(np.abs(z) < 4), f"max |z| = {np.abs(z).max():.2f}"
+    assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
     assert 0.5 < np.mean(z**2) < 1.6
 
 
@@ -445,7 +445,7 @@ def test_box_field_probes_match_reference():
     assert pick.size >= 3
     ref = reference.probe_sh(scene, vol.positions()[pick], order=2, spp=8192, seed=3, max_depth=4)
     z = (vol.coefficients[pick] - ref.mean) / np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + ref.stderr**2)
-    assert np.all(np.abs(z) < 4), f"max |z| = {np.abs(z).max():.2f}"
+    assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
 
 
 @pytest.mark.slow

@@ -108,7 +108,7 @@ def test_probes_mode_draws_each_probe_with_its_own_sh(rng):
     from _query_volumes import probe_irradiance_f64
 
     expected = probe_irradiance_f64(coeffs, [[0.0, 0.0, 1.0]])[0] / np.pi
-    np.testing.assert_allclose(img[4, 4], expected, rtol=2e-3)
+    np.testing.assert_allclose(img[4, 4], expected, rtol=1e-4)  # float32 shading of an exact normal
     # a corner pixel misses the sphere and shows the full render of the ground or sky
     full = render(scene, vol, cam, mode="full")
     np.testing.assert_array_equal(img[0, 0], full[0, 0])
@@ -120,7 +120,8 @@ def test_supersampling_averages_stratified_rays(rng):
     one = render(scene, vol, CAMERA, mode="irradiance")
     four = render(scene, vol, CAMERA, mode="irradiance", supersample=2)
     assert four.shape == one.shape
-    # interior pixels of a smooth field barely change; the mean stays close
+    # the sub-pixel rays are really traced (the image changes), and a smooth field's mean barely moves
+    assert not np.array_equal(four, one)
     assert abs(float(four.mean()) - float(one.mean())) < 0.05 * float(one.mean())
     with pytest.raises(InvalidArgumentError, match="supersample"):
         render(scene, vol, CAMERA, supersample=0)

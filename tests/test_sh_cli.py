@@ -70,6 +70,29 @@ def test_truncation_error_on_bundled_downsamples(name, low, high, capsys):
     assert low < err["mean"] < high
 
 
+@pytest.mark.parametrize("name", ["sunset", "studio"])
+def test_truncation_error_equals_an_independent_convolution(name, capsys):
+    """The reported error, recomputed here in float64: texel-by-texel cosine convolution
+    against the float64 SH irradiance of the reported coefficients, same 1000 normals."""
+    from shprobe.imageio import read_exr
+
+    path = ASSETS / f"{name}_128x64.exr"
+    doc = run_json(capsys, str(path), "--order", "2")
+    coeffs = np.array([c["value"] for c in doc["coefficients"]])
+    img = read_exr(path).astype(np.float64)
+    h, w, _ = img.shape
+    lum = img @ cv.LUMINANCE_WEIGHTS  # [H, W]
+    texel_dirs = cv.latlong_texel_directions(h, w).reshape(-1, 3)
+    texel_power = (lum * cv.latlong_texel_solid_angles(h, w)[:, None]).reshape(-1)
+    normals = sh.fibonacci_sphere(1000)
+    e_ref = np.maximum(normals @ texel_dirs.T, 0.0) @ texel_power
+    e_sh = sh.irradiance_f64(coeffs, normals) @ cv.LUMINANCE_WEIGHTS
+    rel = np.abs(e_sh - e_ref) / e_ref.mean()
+    err = doc["truncation_error"]
+    # the CLI evaluates E_sh with the float32 Warp kernel
+    np.testing.assert_allclose([err["mean"], err["max"]], [rel.mean(), rel.max()], rtol=1e-4)
+
+
 def test_irradiance_out_and_window(tmp_path, capsys):
     out = tmp_path / "sub" / "E.exr"
     doc = run_json(capsys, "--order", "3", "--window", "hann", "--irradiance-out", str(out), "--irradiance-width", "64")
