@@ -54,6 +54,9 @@ __all__ = [
     "irradiance_kernel",
 ]
 
+#: Distance, in cells of the smallest spacing, under which a probe counts as at the shading point.
+COINCIDENT_CELLS = wp.constant(1.0e-4)
+
 vec8i = wp.types.vector(length=8, dtype=wp.int32)
 vec8f = wp.types.vector(length=8, dtype=wp.float32)
 
@@ -169,9 +172,12 @@ def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
     if shaped:
         shape = vec8f(1.0)
         if vol.use_backface != 0:
+            # a probe at the point itself (closer than 1e-4 cells) has no direction: it faces the point
+            near = COINCIDENT_CELLS / wp.max(wp.max(vol.inv_spacing[0], vol.inv_spacing[1]), vol.inv_spacing[2])
             for c in range(8):
                 to_probe = vol.probe_local[idx[c]] - pl
-                cos_t = wp.dot(to_probe, nl) / wp.sqrt(wp.max(wp.dot(to_probe, to_probe), 1.0e-30))
+                d2 = wp.dot(to_probe, to_probe)
+                cos_t = wp.where(d2 > near * near, wp.dot(to_probe, nl) / wp.sqrt(wp.max(d2, 1.0e-30)), 1.0)
                 wrap = 0.5 * (cos_t + 1.0)
                 shape[c] = wrap * wrap + 0.2
         if vol.use_visibility != 0:

@@ -360,7 +360,8 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
         if backface:
             to_probe = x - p[:, None, :]
             length = np.linalg.norm(to_probe, axis=2)
-            cos_t = np.where(length > 0, np.einsum("nck,nk->nc", to_probe, n) / np.where(length > 0, length, 1.0), 0.0)
+            near = 1e-4 * float(np.min(grid.spacing))  # kernels.interpolate.COINCIDENT_CELLS
+            cos_t = np.where(length > near, np.einsum("nck,nk->nc", to_probe, n) / np.where(length > near, length, 1.0), 1.0)
             wrap = 0.5 * (cos_t + 1.0)
             w = w * (wrap * wrap + 0.2)
         if visibility:

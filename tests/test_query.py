@@ -30,6 +30,7 @@ def test_probe_centres_return_the_probe(device, rng):
         got = query.irradiance(vol, pos, normals, device=device, **options)
         np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5 * np.abs(expected).max())
     # with the back-face weight on, the other seven probes keep only the trilinear floor
+    # (1e-4 each, times their back-face weight), so the probe's own value dominates
     got = query.irradiance(vol, pos, normals, device=device, visibility=False)
     np.testing.assert_allclose(got, expected, rtol=0, atol=2e-3 * np.abs(expected).max())
 

@@ -201,8 +201,9 @@ def test_strategies_agree():
     scene = mixed_scene()
     points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.6], [0.99, 0.6, 0.0], [0.0, 0.8, 0.0]])
     normals = np.array([[0, 1, 0], [0, 1, 0], [-1, 0, 0], [0.3, -1.0, 0.2]], dtype=np.float64)
-    est = {s: reference.irradiance(scene, points, normals, spp=8192, seed=11, strategy=s, max_depth=3)
-           for s in ("mis", "light", "bsdf")}
+    # independent seeds: assert_same's combined error assumes independent estimates
+    est = {s: reference.irradiance(scene, points, normals, spp=8192, seed=11 + i, strategy=s, max_depth=3)
+           for i, s in enumerate(("mis", "light", "bsdf"))}
     assert_same(est["mis"], est["light"])
     assert_same(est["mis"], est["bsdf"])
     assert_same(est["light"], est["bsdf"])
@@ -215,8 +216,9 @@ def test_glossy_strategies_agree_and_constant_sky():
     points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.6]])
     normals = np.array([[0, 1, 0], [0, 1, 0]], dtype=np.float64)
     view = np.array([[0.3, 1.0, 0.1], [-0.8, 0.4, 0.0]])
-    kw = dict(roughness=0.5, f0=(0.9, 0.6, 0.3), spp=8192, seed=5, max_depth=3)
-    est = {s: reference.glossy(scene, points, normals, view, strategy=s, **kw) for s in ("mis", "light", "bsdf")}
+    kw = dict(roughness=0.5, f0=(0.9, 0.6, 0.3), spp=8192, max_depth=3)
+    est = {s: reference.glossy(scene, points, normals, view, strategy=s, seed=5 + i, **kw)
+           for i, s in enumerate(("mis", "light", "bsdf"))}
     assert_same(est["mis"], est["light"])
     assert_same(est["mis"], est["bsdf"])
     # Under a constant sky the reflected radiance is L times the directional albedo (quadrature).
