@@ -82,8 +82,10 @@ def check_array(
     shape: Sequence[int | None] | None = None,
     dtype=np.float64,
     finite: bool = True,
+    nonempty: bool = False,
 ) -> np.ndarray:
-    """``x`` as a numpy array of ``dtype``, checked for shape and finiteness.
+    """``x`` as a numpy array of ``dtype``, checked for shape and finiteness (and, with
+    ``nonempty``, for at least one element).
 
     ``shape`` entries that are ``None`` match any size. Warp arrays are copied to the host.
     """
@@ -106,6 +108,8 @@ def check_array(
                 raise InvalidArgumentError(
                     name, f"axis {axis} must have size {want}, got shape {list(a.shape)}"
                 )
+    if nonempty and a.size == 0:
+        raise InvalidArgumentError(name, f"is empty (shape {list(a.shape)})")
     a = a.astype(dtype, copy=False)
     if finite and np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
         bad = int(np.count_nonzero(~np.isfinite(a)))

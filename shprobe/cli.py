@@ -41,6 +41,49 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Parsed-argument names that are output files (``report`` is an output folder), with their flags.
+OUTPUT_ARGS = {"output": "-o", "png": "--png", "stderr": "--stderr", "irradiance_out": "--irradiance-out",
+               "json": "--json", "markdown": "--markdown", "report": "--report"}
+#: Parsed-argument names that may be input files.
+INPUT_ARGS = {"scene": "SCENE", "volume": "VOLUME", "points": "--points", "normals": "--normals",
+              "view_dirs": "--view-dirs", "envmap": "ENVMAP"}
+
+
+def check_paths(args) -> None:
+    """Refuse, before any work, outputs that cannot be written or that would overwrite an
+    input or another output of the same run."""
+    import os
+
+    from .errors import InvalidArgumentError
+
+    def named(table):
+        for attr, flag in table.items():
+            value = getattr(args, attr, None)
+            if isinstance(value, (str, os.PathLike)) and str(value) != "":
+                yield flag, os.path.realpath(value), attr
+    inputs = {path: flag for flag, path, _ in named(INPUT_ARGS) if os.path.isfile(path)}
+    seen: dict[str, str] = {}
+    for flag, path, attr in named(OUTPUT_ARGS):
+        if path in inputs:
+            raise InvalidArgumentError(flag, f"{getattr(args, attr)} is also the input {inputs[path]}; "
+                                             "choose another output")
+        if path in seen:
+            raise InvalidArgumentError(flag, f"{getattr(args, attr)} is also the output {seen[path]}")
+        seen[path] = flag
+        if attr != "report" and os.path.isdir(path):
+            raise InvalidArgumentError(flag, f"{getattr(args, attr)} is a directory")
+        parent = os.path.dirname(path)
+        while parent and not os.path.exists(parent):
+            parent = os.path.dirname(parent) if os.path.dirname(parent) != parent else ""
+        if parent and not os.path.isdir(parent):
+            raise InvalidArgumentError(flag, f"cannot write {getattr(args, attr)}: {parent} is not a directory")
+        if parent and not os.access(parent, os.W_OK):
+            raise InvalidArgumentError(flag, f"cannot write {getattr(args, attr)}: {parent} is not writable")
+    for attr in OUTPUT_ARGS:
+        if getattr(args, attr, None) == "":
+            raise InvalidArgumentError(OUTPUT_ARGS[attr], "is empty")
+
+
 def main(argv: list[str] | None = None) -> int:
     # A CPU-only machine makes Warp warn about the missing CUDA driver on every run.
     os.environ.setdefault("SHPROBE_WARP_LOG", "error")
@@ -50,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
+        check_paths(args)
         return int(args.func(args) or 0)
     except ShprobeError as exc:
         print(f"shprobe {args.command}: error: {exc}", file=sys.stderr)

@@ -568,6 +568,8 @@ def _check_int(name: str, value, minimum: int) -> int:
 def _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size) -> tuple[_Tracer, int, int, int]:
     spp = _check_int("spp", spp, 1)
     seed = _check_int("seed", seed, 0)
+    if seed >= 2**63:
+        raise InvalidArgumentError("seed", f"must be below 2**63, got {seed}")
     max_depth = _check_int("max_depth", max_depth, 1)
     rr_depth = _check_int("rr_depth", rr_depth, 1)
     chunk_size = _check_int("chunk_size", chunk_size, 1)
@@ -595,7 +597,7 @@ def radiance(scene: Scene | PreparedScene, origins, dirs, *, spp: int, seed: int
     ``dirs [N, 3]`` need not be unit. Origins are used as given (no offset): keep them off
     surfaces. Returns an :class:`Estimate` with ``mean, stderr [N, 3]``.
     """
-    o = check_array("origins", origins, shape=(None, 3))
+    o = check_array("origins", origins, shape=(None, 3), nonempty=True)
     d = check_directions("dirs", dirs)
     _check_pair("origins", o, "dirs", d)
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
@@ -618,7 +620,7 @@ def irradiance(scene: Scene | PreparedScene, points, normals, *, spp: int, seed:
     ``normals`` need not be unit). ``max_depth=1`` gives direct light only. Returns
     ``mean, stderr [N, 3]`` in W/m^2.
     """
-    x = check_array("points", points, shape=(None, 3))
+    x = check_array("points", points, shape=(None, 3), nonempty=True)
     n = check_directions("normals", normals)
     _check_pair("points", x, "normals", n)
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
@@ -645,7 +647,7 @@ def glossy(scene: Scene | PreparedScene, points, normals, view_dirs, *, roughnes
     ``n.wo <= 0`` the result is 0. Visible-normal sampling (Heitz 2018) and light sampling,
     combined by MIS. Returns ``mean, stderr [N, 3]``.
     """
-    x = check_array("points", points, shape=(None, 3))
+    x = check_array("points", points, shape=(None, 3), nonempty=True)
     n = check_directions("normals", normals)
     wo = check_directions("view_dirs", view_dirs)
     _check_pair("points", x, "normals", n)
@@ -730,7 +732,7 @@ def probe_sh(scene: Scene | PreparedScene, positions, *, order: int, spp: int, s
     direction adds ``value * Y(w)``). Returns ``mean, stderr [P, (order+1)**2, 3]``
     (``order <= 4``), with the basis of :func:`sh_basis`.
     """
-    x = check_array("positions", positions, shape=(None, 3))
+    x = check_array("positions", positions, shape=(None, 3), nonempty=True)
     order = _check_int("order", order, 0)
     if order > MAX_SH_ORDER:
         raise InvalidArgumentError("order", f"must be at most {MAX_SH_ORDER}, got {order}")

@@ -99,8 +99,13 @@ def write_npz(path, arrays: dict[str, np.ndarray], metadata: dict, *, compress: 
 def read_npz(path, *, expect_format: str, expect_version: int) -> tuple[dict[str, np.ndarray], dict]:
     """Arrays and metadata of a file written by :func:`write_npz`, with format checks."""
     p = Path(path)
+    if p.is_dir():
+        raise VolumeFormatError(p, "is a directory, not a probe-volume file")
     if not p.is_file():
         raise VolumeFormatError(p, "no such file")
+    if not zipfile.is_zipfile(p):
+        # np.load would read a .npy array, or blame "pickled data" for any other bytes
+        raise VolumeFormatError(p, "not a readable .npz file (not a zip archive: truncated, or a foreign file such as a .npy)")
     try:
         with np.load(p, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

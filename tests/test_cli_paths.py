@@ -1,0 +1,64 @@
+"""Output paths: refused before any work when they would overwrite an input or cannot be written."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shprobe import cli
+from shprobe.errors import ShprobeFileError, VolumeFormatError
+from shprobe.volume import ProbeVolume
+
+
+@pytest.fixture
+def inputs(tmp_path):
+    np.save(tmp_path / "p.npy", np.array([[0.2, 0.2, 0.2]]))
+    np.save(tmp_path / "n.npy", np.array([[0.0, 1.0, 0.0]]))
+    (tmp_path / "a_file").write_text("not a folder")
+    (tmp_path / "folder").mkdir()
+    return tmp_path
+
+
+def run(capsys, *argv):
+    rc = cli.main(list(argv))
+    err = capsys.readouterr().err
+    return rc, err
+
+
+@pytest.mark.parametrize(
+    "output, fragment",
+    [("p.npy", "is also the input --points"), ("folder", "is a directory"), ("a_file/E.npz", "is not a directory")],
+)
+def test_reference_output_checked_first(inputs, capsys, output, fragment):
+    d = inputs
+    before = (d / "p.npy").read_bytes()
+    rc, err = run(capsys, "reference", "cornell_box", "--points", str(d / "p.npy"), "--normals", str(d / "n.npy"),
+                  "--spp", "4", "-o", str(d / output))
+    assert rc == 2 and fragment in err and len(err.strip().splitlines()) == 1
+    assert (d / "p.npy").read_bytes() == before  # the input is untouched
+
+
+def test_two_outputs_of_one_run_must_differ(inputs, capsys):
+    out = str(inputs / "im.exr")
+    rc, err = run(capsys, "render", "cornell_box", "--reference", "--spp", "1", "--camera", "0.27", "0.27", "-0.8",
+                  "0.27", "0.27", "0.3", "40", "--size", "4", "4", "-o", out, "--png", out)
+    assert rc == 2 and "is also the output -o" in err
+    assert not (inputs / "im.exr").exists()
+
+
+def test_npy_and_folder_are_not_volumes(inputs):
+    with pytest.raises(VolumeFormatError, match="not a readable .npz file"):
+        ProbeVolume.load(inputs / "p.npy")
+    with pytest.raises(VolumeFormatError, match="is a directory"):
+        ProbeVolume.load(inputs / "folder")
+
+
+def test_atomic_write_errors_name_the_file(inputs):
+    from shprobe._io import atomic_path
+
+    with pytest.raises(ShprobeFileError, match="is a directory"):
+        with atomic_path(inputs / "folder"):
+            pass
+    with pytest.raises(ShprobeFileError, match="cannot write"):
+        with atomic_path(inputs / "a_file" / "x.npz"):
+            pass
