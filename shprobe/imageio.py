@@ -115,7 +115,10 @@ def tonemap(image, *, exposure: float = 0.0, operator: str = "aces") -> np.ndarr
     ``exposure`` in stops; ``operator`` one of ``"clamp"``, ``"reinhard"``, ``"aces"``
     (Narkowicz's fit of the ACES filmic curve). The sRGB transfer function is applied last.
     """
-    x = np.asarray(image, dtype=np.float64)[..., :3] * (2.0 ** float(exposure))
+    exposure = float(exposure)
+    if not -64.0 <= exposure <= 64.0:  # also rejects NaN
+        raise InvalidArgumentError("exposure", f"must be a number of stops in [-64, 64], got {exposure}")
+    x = np.asarray(image, dtype=np.float64)[..., :3] * (2.0 ** exposure)
     if operator == "clamp":
         y = x
     elif operator == "reinhard":

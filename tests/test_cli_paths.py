@@ -62,3 +62,12 @@ def test_atomic_write_errors_name_the_file(inputs):
     with pytest.raises(ShprobeFileError, match="cannot write"):
         with atomic_path(inputs / "a_file" / "x.npz"):
             pass
+
+
+@pytest.mark.parametrize("exposure", [float("nan"), 1e6])
+def test_tonemap_rejects_unusable_exposure(exposure):
+    from shprobe.errors import InvalidArgumentError
+    from shprobe.imageio import tonemap
+
+    with pytest.raises(InvalidArgumentError, match="exposure"):
+        tonemap(np.ones((2, 2, 3)), exposure=exposure)

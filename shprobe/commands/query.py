@@ -75,5 +75,6 @@ def run(args) -> int:
     with atomic_path(out, suffix=".npy") as tmp:
         with open(tmp, "wb") as f:
             np.save(f, np.asarray(e, dtype=np.float32))
-    print(f"{out}: {e.shape[0]} points, mean irradiance {np.round(np.asarray(e).mean(axis=0), 4).tolist()} W/m^2")
+    mean = np.round(np.asarray(e).mean(axis=0), 4).tolist() if e.shape[0] else "-"
+    print(f"{out}: {e.shape[0]} points, mean irradiance {mean} W/m^2")
     return 0
