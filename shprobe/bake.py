@@ -63,6 +63,10 @@ CHECKPOINT_VERSION = 1
 MAX_BAKE_ORDER = 8
 
 
+#: Most rays one probe may take (2**26): per-probe counters are int32, and more is never useful.
+MAX_RAYS_PER_PROBE = 1 << 26
+
+
 @dataclass(frozen=True)
 class BakeSettings:
     """Everything that decides a bake's result (runtime options such as the device are separate)."""
@@ -109,7 +113,7 @@ class BakeSettings:
                 raise InvalidArgumentError(name, f"must lie in [{lo}, {hi if hi is not None else 'inf'}], got {v}")
             object.__setattr__(self, name, int(v))
 
-        check_int("rays_per_probe", 1)
+        check_int("rays_per_probe", 1, MAX_RAYS_PER_PROBE)
         if self.rays_per_pass is not None:
             check_int("rays_per_pass", 1, 1 << 20)
         check_int("bounces", 0, 1024)

@@ -79,6 +79,8 @@ __all__ = [
 DEFAULT_MAX_DEPTH = 64
 DEFAULT_RR_DEPTH = 4
 DEFAULT_CHUNK_SIZE = 1 << 15
+#: Most paths per point (2**30): sample indices are hashed as 64-bit point x spp + sample.
+MAX_SPP = 1 << 30
 #: Highest SH band of :func:`sh_basis` (Sloan's polynomial forms through band 4).
 MAX_SH_ORDER = 4
 #: Ray-origin offset as a fraction of the scene size.
@@ -567,6 +569,8 @@ def _check_int(name: str, value, minimum: int) -> int:
 
 def _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size) -> tuple[_Tracer, int, int, int]:
     spp = _check_int("spp", spp, 1)
+    if spp > MAX_SPP:
+        raise InvalidArgumentError("spp", f"must be at most {MAX_SPP}, got {spp}")
     seed = _check_int("seed", seed, 0)
     if seed >= 2**63:
         raise InvalidArgumentError("seed", f"must be below 2**63, got {seed}")

@@ -52,8 +52,8 @@ def checkpoint_dir(output) -> Path:
 
 
 def run(args) -> int:
-    from shprobe._arrays import resolve_device
-    from shprobe.bake import bake
+    from shprobe._arrays import cpu_thread_count, resolve_device
+    from shprobe.bake import BakeSettings, bake
     from shprobe.errors import InvalidArgumentError
     from shprobe.grid import ProbeGrid
     from shprobe.scenes import resolve
@@ -74,6 +74,10 @@ def run(args) -> int:
         if not longest > 0.0:
             raise InvalidArgumentError("margin", "leaves an empty box")
         grid = ProbeGrid.fit(scene, spacing=longest / DEFAULT_PROBES_LONGEST_AXIS, margin=args.margin)
+    # settings are checked before the progress bar starts, so an error stays one line
+    BakeSettings(rays_per_probe=args.rays, rays_per_pass=args.rays_per_pass, bounces=args.bounces,
+                 order=args.order, seed=args.seed, target_error=args.target_error)
+    cpu_thread_count(args.threads)
     ckpt = checkpoint_dir(args.output)
     if args.resume and not (ckpt / "manifest.json").is_file():
         raise InvalidArgumentError("--resume", f"no interrupted bake to resume at {ckpt}")
