@@ -169,3 +169,19 @@ def test_switching_a_study_off_leaves_the_others_unchanged():
     assert with_centres.irradiance == without.irradiance
     assert [g["stats"] for g in with_centres.glossy] == [g["stats"] for g in without.glossy]
     assert without.truncation is None and with_centres.truncation is not None
+
+
+def test_strict_exit_status_follows_the_checks(tmp_path, capsys):
+    """--strict exits 1 exactly when a check in metrics.json misses its limit."""
+    import json
+
+    vol = tmp_path / "v.npz"
+    assert main(["bake", "cornell_box", "--resolution", "3", "3", "3", "--rays", "64", "--no-progress",
+                 "-o", str(vol)]) == 0
+    out = tmp_path / "rep"
+    code = main(["validate", "cornell_box", "--volume", str(vol), "--quick", "--strict", "--no-progress",
+                 "--report", str(out)])
+    checks = json.loads((out / "metrics.json").read_text())["checks"]
+    assert checks, "the Cornell box has accuracy targets"
+    assert code == (0 if all(c["passed"] for c in checks) else 1)
+    capsys.readouterr()

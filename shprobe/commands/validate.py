@@ -37,6 +37,8 @@ def register(subparsers) -> None:
     p.add_argument("--spp", type=int, metavar="S", help="reference paths per point (default 1024; --quick 64)")
     p.add_argument("--report", metavar="DIR", help="write report.md, metrics.json and PNG figures into DIR")
     p.add_argument("--quick", action="store_true", help="small sizes: the whole run in seconds (noisy figures)")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 1 when any accuracy check misses its limit (for CI gates)")
     p.add_argument("--no-progress", action="store_true", help="print no stage names")
     p.set_defaults(func=run)
 
@@ -118,4 +120,9 @@ def run(args) -> int:
         print(f"report: {args.report}/report.md")
     for f in result.failures:
         print(f"shprobe validate: error: the {f['study']} study failed: {f['error']}", file=sys.stderr)
-    return 1 if result.failures else 0
+    if result.failures:
+        return 1
+    if args.strict and any(not c.passed for c in result.checks):
+        print("shprobe validate: accuracy checks missed (--strict)", file=sys.stderr)
+        return 1
+    return 0
