@@ -98,6 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     except ShprobeError as exc:
         print(f"shprobe {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except MemoryError as exc:
+        # numpy's message names the allocation ("Unable to allocate 7.11 PiB ..."): the sizes asked for are too large
+        print(f"shprobe {args.command}: error: out of memory ({exc}); ask for fewer probes, pixels or points",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"shprobe {args.command}: interrupted", file=sys.stderr)
         return 130

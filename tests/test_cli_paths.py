@@ -71,3 +71,9 @@ def test_tonemap_rejects_unusable_exposure(exposure):
 
     with pytest.raises(InvalidArgumentError, match="exposure"):
         tonemap(np.ones((2, 2, 3)), exposure=exposure)
+
+
+def test_impossible_sizes_are_one_line(tmp_path, capsys):
+    rc, err = run(capsys, "bake", "cornell_box", "--resolution", "100000", "100000", "100000", "--no-progress",
+                  "-o", str(tmp_path / "v.npz"))
+    assert rc == 2 and "out of memory" in err and len(err.strip().splitlines()) == 1
