@@ -92,6 +92,31 @@ def _replay(embree, log, threads: int) -> None:
             list(pool.map(run, log))
 
 
+def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, rng):
+    """Embree rays cast by one irradiance estimate, and ``[(threads, reference s, raw embreex s)]``.
+
+    The reference runs once untimed (warm-up) and once with its Embree queries logged; the
+    log is replayed on raw embreex at each thread count, so both sides trace the same rays.
+    """
+    points, normals = workload(scene, point_count, rng)
+    prepared = reference.prepare(scene)  # the BVH build is not what is timed
+
+    def shade(th: int):
+        return reference.irradiance(prepared, points, normals, spp=spp, seed=1, threads=th, progress=False)
+
+    shade(1)  # warm-up
+    reference._ray_log = []
+    try:
+        est = shade(1)
+        log = reference._ray_log
+    finally:
+        reference._ray_log = None
+    assert est.rays == sum(e[1].shape[0] for e in log)
+    timings = [(th, _median_time(lambda: shade(th), repeats), _median_time(lambda: _replay(prepared.embree, log, th), repeats))
+               for th in thread_counts]
+    return est.rays, timings
+
+
 def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None = None, repeats: int | None = None,
         scenes=SCENES) -> list[dict]:
     """Records ``{"benchmark": "reference", "scene", "impl", "threads", "value" (Mray/s), ...}``.
@@ -111,26 +136,10 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
     rng = np.random.default_rng(0)
     records = []
     for name in scenes:
-        scene = load_scene(name)
-        points, normals = workload(scene, point_count, rng)
-        prepared = reference.prepare(scene)
-
-        def shade(th: int):
-            return reference.irradiance(prepared, points, normals, spp=spp, seed=1, threads=th, progress=False)
-
-        shade(1)  # warm-up
-        reference._ray_log = []
-        try:
-            est = shade(1)
-            log = reference._ray_log
-        finally:
-            reference._ray_log = None
-        rays = est.rays
+        rays, timings = _time_scene(load_scene(name), point_count, spp, thread_counts, repeats, rng)
         common = {"benchmark": "reference", "scene": name, "points": point_count, "spp": spp, "rays": rays,
                   "unit": "Mray/s"}
-        for th in thread_counts:
-            t_ref = _median_time(lambda: shade(th), repeats)
-            t_raw = _median_time(lambda: _replay(prepared.embree, log, th), repeats)
+        for th, t_ref, t_raw in timings:
             records.append({**common, "impl": "embreex replay", "threads": th, "seconds": t_raw,
                             "value": rays / t_raw / 1e6})
             records.append({**common, "impl": "reference", "threads": th, "seconds": t_ref,
@@ -154,34 +163,16 @@ def main(argv=None) -> int:
     tables = []
     for name in args.scenes:
         scene = load(name)
-        points, normals = workload(scene, point_count, rng)
-        prepared = reference.prepare(scene)  # the BVH build is not what is timed
-
-        def shade(threads: int):
-            return reference.irradiance(prepared, points, normals, spp=spp, seed=1, threads=threads, progress=False)
-
-        shade(1)  # warm-up
-        reference._ray_log = []
-        try:
-            est = shade(1)
-            log = reference._ray_log
-        finally:
-            reference._ray_log = None
-        rays = est.rays
-        assert rays == sum(e[1].shape[0] for e in log)
-        rows = []
-        for threads in args.threads:
-            t_ref = _median_time(lambda: shade(threads), repeats)
-            t_raw = _median_time(lambda: _replay(prepared.embree, log, threads), repeats)
-            rows.append({
-                "threads": threads,
-                "reference_s": t_ref,
-                "embree_s": t_raw,
-                "reference_rays_per_s": rays / t_ref,
-                "embree_rays_per_s": rays / t_raw,
-                "paths_per_s": point_count * spp / t_ref,
-                "ratio": t_raw / t_ref,
-            })
+        rays, timings = _time_scene(scene, point_count, spp, args.threads, repeats, rng)
+        rows = [{
+            "threads": threads,
+            "reference_s": t_ref,
+            "embree_s": t_raw,
+            "reference_rays_per_s": rays / t_ref,
+            "embree_rays_per_s": rays / t_raw,
+            "paths_per_s": point_count * spp / t_ref,
+            "ratio": t_raw / t_ref,
+        } for threads, t_ref, t_raw in timings]
         tables.append({"scene": name, "triangles": scene.triangle_count, "points": point_count, "spp": spp,
                        "rays": rays, "rows": rows})
         print(f"{name} ({scene.triangle_count} triangles): irradiance, {point_count} points x {spp} spp = "

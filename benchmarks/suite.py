@@ -103,17 +103,23 @@ def _what(r: dict) -> str:
     return " ".join(str(p) for p in parts if p)
 
 
+def _cells(r: dict) -> tuple[str, str, str]:
+    """The threads, seconds and ratio cells of one record, as both tables show them."""
+    ratio = ""
+    if "ratio_vs_embreex" in r:
+        ratio = f"{r['ratio_vs_embreex']:.2f}x embreex"
+    elif "ratio_vs_numpy" in r:
+        ratio = f"{r['ratio_vs_numpy']:.1f}x numpy"
+    threads = "-" if not r.get("threads") else str(r["threads"])
+    seconds = f"{r['seconds']:.4f}" if "seconds" in r else ""
+    return threads, seconds, ratio
+
+
 def format_table(records: list[dict]) -> str:
     lines = [f"{'benchmark':<14} {'case':<22} {'implementation':<18} {'threads':>7} {'value':>10} {'unit':<10} "
              f"{'seconds':>9} {'ratio':>14}"]
     for r in records:
-        ratio = ""
-        if "ratio_vs_embreex" in r:
-            ratio = f"{r['ratio_vs_embreex']:.2f}x embreex"
-        elif "ratio_vs_numpy" in r:
-            ratio = f"{r['ratio_vs_numpy']:.1f}x numpy"
-        th = "-" if not r.get("threads") else str(r["threads"])
-        sec = f"{r['seconds']:.4f}" if "seconds" in r else ""
+        th, sec, ratio = _cells(r)
         lines.append(f"{r['benchmark']:<14} {_what(r):<22} {r['impl']:<18} {th:>7} {r['value']:>10.4g} "
                      f"{r['unit']:<10} {sec:>9} {ratio:>14}")
     return "\n".join(lines)
@@ -124,13 +130,7 @@ def format_markdown(records: list[dict]) -> str:
     lines = ["| benchmark | case | implementation | threads | value | unit | seconds | ratio |",
              "|---|---|---|---:|---:|---|---:|---:|"]
     for r in records:
-        ratio = ""
-        if "ratio_vs_embreex" in r:
-            ratio = f"{r['ratio_vs_embreex']:.2f}x embreex"
-        elif "ratio_vs_numpy" in r:
-            ratio = f"{r['ratio_vs_numpy']:.1f}x numpy"
-        th = "-" if not r.get("threads") else str(r["threads"])
-        sec = f"{r['seconds']:.4f}" if "seconds" in r else ""
+        th, sec, ratio = _cells(r)
         lines.append(f"| {r['benchmark']} | {_what(r)} | {r['impl']} | {th} | {r['value']:.4g} | {r['unit']} | {sec} "
                      f"| {ratio} |")
     return "\n".join(lines)
