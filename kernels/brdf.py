@@ -6,7 +6,7 @@ the normal along +z unless a function says otherwise.
 * ``ggx_d(alpha, cos_h)``: the GGX (Trowbridge-Reitz) normal distribution
   ``alpha^2 / (pi (cos_h^2 (alpha^2 - 1) + 1)^2)``;
 * ``smith_lambda(alpha, cos_t)``: ``(-1 + sqrt(1 + alpha^2 tan^2))/2``;
-* ``smith_g2(alpha, n_v, n_l)``: the height-correlated masking-shadowing
+* ``smith_g2(alpha, n_v, n_l)`` (and ``smith_g2_over_n_l``, stable at grazing ``l``): the height-correlated masking-shadowing
   ``1 / (1 + Lambda(v) + Lambda(l))`` (Heitz 2014, eq. 99);
 * ``schlick_weight(v_h)``: ``(1 - v_h)^5``, so Schlick's ``F = F0 + (1 - F0) w``;
 * ``ggx_sample_half(alpha, u1, u2)``: a half vector drawn with pdf ``D(h) cos_h``
@@ -41,6 +41,14 @@ def smith_lambda(alpha: float, cos_t: float) -> float:
 @wp.func
 def smith_g2(alpha: float, n_v: float, n_l: float) -> float:
     return 1.0 / (1.0 + smith_lambda(alpha, n_v) + smith_lambda(alpha, n_l))
+
+
+@wp.func
+def smith_g2_over_n_l(alpha: float, n_v: float, n_l: float) -> float:
+    """``G2 / n.l`` without the clamp of :func:`smith_lambda`: ``n.l Lambda(n.l)`` is
+    ``(sqrt(n.l^2 + alpha^2 (1 - n.l^2)) - n.l) / 2``, so the ratio tends to ``2 / alpha`` at grazing ``l``."""
+    n_l_lambda = 0.5 * (wp.sqrt(n_l * n_l + alpha * alpha * wp.max(1.0 - n_l * n_l, 0.0)) - n_l)
+    return 1.0 / (n_l * (1.0 + smith_lambda(alpha, n_v)) + n_l_lambda)
 
 
 @wp.func

@@ -20,7 +20,7 @@ substitution removes, so the lattice converges quickly even at grazing ``n.v``.
 
 import warp as wp
 
-from .brdf import ggx_half_from_tail, schlick_weight, smith_g2
+from .brdf import ggx_half_from_tail, schlick_weight, smith_g2, smith_g2_over_n_l
 
 wp.set_module_options({"enable_backward": False})
 
@@ -62,9 +62,12 @@ def dfg_kernel(
         n_l = l[2]
         n_h = h[2]
         if n_l > 0.0 and v_h > 0.0 and n_h > 0.0:
-            g = smith_g2(alpha, n_v, n_l) * v_h / (n_h * n_v) * (2.0 * u[0])
+            # without the cosine, G2 / n.l is formed directly: dividing a clamped G2 by a tiny n.l
+            # blew single grazing samples up (and CPU and CUDA rounding picked different ones)
+            g_term = smith_g2(alpha, n_v, n_l)
             if include_cosine == 0:
-                g = g / n_l
+                g_term = smith_g2_over_n_l(alpha, n_v, n_l)
+            g = g_term * v_h / (n_h * n_v) * (2.0 * u[0])
             fc = schlick_weight(v_h)
             a += wp.float64((1.0 - fc) * g)
             b += wp.float64(fc * g)

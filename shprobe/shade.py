@@ -80,7 +80,7 @@ DFG_SIZE = 32
 DFG_SAMPLES = 32768
 #: Roughness rows of the tabulated lobe factors.
 LOBE_ROWS = 256
-_DFG_CACHE_VERSION = 1
+_DFG_CACHE_VERSION = 2  # 2: G2 / n.l formed directly in kernels/dfg.py
 
 
 class GlossyModel(str, enum.Enum):

@@ -155,7 +155,10 @@ def test_irradiance_warp_arrays_and_bad_input(device, rng):
     n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)  # device arrays are used unchecked
     out = sh.irradiance(wp.array(c, dtype=wp.float32, device=dev), wp.array(n, dtype=wp.float32, device=dev))
     assert isinstance(out, wp.array) and out.device == dev
-    np.testing.assert_allclose(out.numpy(), sh.irradiance(c, n), rtol=1e-6)
+    ref = sh.irradiance(c, n)
+    # float32 on either side; CUDA contracts multiply-adds (FMA), so a value near cancellation differs
+    # by a few ulps of the largest term rather than of itself
+    np.testing.assert_allclose(out.numpy(), ref, rtol=1e-6, atol=8 * np.finfo(np.float32).eps * np.abs(ref).max())
     with pytest.raises(InvalidArgumentError, match="normals"):
         sh.irradiance(c, np.zeros((2, 3)))
     with pytest.raises(InvalidArgumentError, match="normals"):

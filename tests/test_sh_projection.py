@@ -144,7 +144,10 @@ def test_warp_inputs_stay_on_device(device, rng):
     img = rng.random((16, 32, 3)).astype(np.float32)
     out = sh.project_latlong(wp.array(img, dtype=wp.float32, device=dev), 2)
     assert isinstance(out, wp.array) and out.device == dev and out.shape == (9, 3)
-    np.testing.assert_allclose(out.numpy(), sh.project_latlong(img, 2), rtol=1e-6, atol=1e-7)
+    ref = sh.project_latlong(img, 2)
+    # both float32 sums over 512 texels; the device's reduction order and FMA contraction differ,
+    # so agreement is to a few ulps of the largest coefficient
+    np.testing.assert_allclose(out.numpy(), ref, rtol=1e-6, atol=16 * np.finfo(np.float32).eps * np.abs(ref).max())
 
 
 def test_projection_rejects_bad_input(rng):
