@@ -64,10 +64,12 @@ RUNNERS = {
 
 
 def run(*, quick: bool = False, device: str = "cpu", only=None, threads=None, repeats=None,
-        log=print) -> dict:
+        log=print, on_progress=None) -> dict:
     """``{"machine": {...}, "results": [record, ...], "errors": [...]}`` for the chosen benchmarks.
 
     A benchmark that raises is recorded in ``errors`` (name and message) and the rest still run.
+    ``on_progress(doc)``, when given, receives the document so far (``"complete": False``) after
+    each benchmark, so a run cut short still leaves the figures it finished.
     """
     import warp as wp
 
@@ -90,8 +92,14 @@ def run(*, quick: bool = False, device: str = "cpu", only=None, threads=None, re
         timing[name] = time.perf_counter() - t0
         if log is not None:
             log(f"[{name}: {timing[name]:.1f} s]")
-    return {"machine": machine_info(device), "quick": quick, "wall_seconds": timing, "results": results,
-            "errors": errors}
+        if on_progress is not None and name != names[-1]:
+            on_progress(_document(device, quick, timing, results, errors, complete=False))
+    return _document(device, quick, timing, results, errors, complete=True)
+
+
+def _document(device, quick, timing, results, errors, *, complete: bool) -> dict:
+    return {"machine": machine_info(device), "quick": quick, "complete": complete, "wall_seconds": dict(timing),
+            "results": list(results), "errors": list(errors)}
 
 
 def _what(r: dict) -> str:
@@ -157,22 +165,26 @@ def run_from_args(args) -> int:
         from shprobe._arrays import resolve_device
 
         resolve_device(args.device)  # no such device: one clear error before any benchmark runs
-    doc = run(quick=args.quick, device=args.device, only=args.only, repeats=args.repeats)
+    doc = run(quick=args.quick, device=args.device, only=args.only, repeats=args.repeats,
+              on_progress=lambda partial: _write(args, partial))
     m = doc["machine"]
     print(f"\n{m['cpu_model']} ({m['cpu_cores']} cores), GPU {m['gpu'] or 'none'}, warp-lang {m['warp_lang']}, "
           f"embreex {m['embreex']}{', quick sizes' if args.quick else ''}")
     print(format_table(doc["results"]))
-    if args.json:
-        from shprobe._io import atomic_path
+    _write(args, doc)
+    return 1 if doc["errors"] else 0
 
+
+def _write(args, doc: dict) -> None:
+    """``--json`` and ``--markdown``, each replaced atomically (also with a partial document)."""
+    from shprobe._io import atomic_path
+
+    if args.json:
         with atomic_path(args.json) as tmp:
             tmp.write_text(json.dumps(doc, indent=2) + "\n")
     if getattr(args, "markdown", None):
-        from shprobe._io import atomic_path
-
         with atomic_path(args.markdown) as tmp:
             tmp.write_text(format_markdown(doc["results"]) + "\n")
-    return 1 if doc["errors"] else 0
 
 
 def main(argv=None, prog: str = "python -m benchmarks") -> int:

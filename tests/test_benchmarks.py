@@ -173,3 +173,13 @@ def test_missing_cuda_device_is_one_line_error(capsys):
     err = capsys.readouterr().err
     lines = [line for line in err.strip().splitlines() if line.startswith("shprobe bench")]
     assert rc == 2 and len(lines) == 1 and "cuda" in lines[0]
+
+
+def test_partial_document_after_each_benchmark():
+    """A run cut short keeps what it finished: after each benchmark but the last, the document so far."""
+    partial = []
+    doc = suite.run(quick=True, only=["sh", "query"], repeats=1, log=None, on_progress=partial.append)
+    assert len(partial) == 1 and partial[0]["complete"] is False and doc["complete"] is True
+    assert {r["benchmark"] for r in partial[0]["results"]} == {"sh_projection", "sh_irradiance"}
+    assert partial[0]["results"] == doc["results"][:len(partial[0]["results"])]
+    assert set(partial[0]["wall_seconds"]) == {"sh"} and set(doc["wall_seconds"]) == {"sh", "query"}
