@@ -195,12 +195,15 @@ def trace_from_hit(
 
 @functools.lru_cache(maxsize=None)
 def trace_kernel(has_geometry: bool):
-    """Kernel: one thread per (active probe, ray) of one pass.
+    """Kernel: one thread per (pass, active probe, ray) of one or more consecutive passes.
 
     Inputs: ``base``, ``scene``, ``positions [brick]`` (world, offsets applied),
     ``slots [active]``, ``brick_start`` (global index of brick probe 0), ``grid_rotation``,
-    ``seed``, ``pass_index``, ``ray_count``, ``bounces``, ``rr_start``, ``ray_epsilon``,
-    ``max_distance``. Outputs ``[active * ray_count]``: ``directions`` (volume frame),
+    ``seed``, ``first_pass``, ``ray_count``, ``bounces``, ``rr_start``, ``ray_epsilon``,
+    ``max_distance``. Thread ``t`` traces ray ``t % ray_count`` of slot
+    ``(t // ray_count) % active`` in pass ``first_pass + t // (active * ray_count)``; a ray's
+    result depends only on (seed, probe, pass, ray), so launching passes together or one by
+    one gives the same bits. Outputs ``[passes * active * ray_count]``: ``directions`` (volume frame),
     ``radiance`` (along the ray, light seen directly weighted by MIS), ``distance`` (hit
     distance clamped to ``max_distance``; misses ``max_distance``), ``backface`` (1 for a
     first hit on a back face), ``segments``; and ``[active * ray_count * 3]``
@@ -220,7 +223,7 @@ def trace_kernel(has_geometry: bool):
         brick_start: int,
         grid_rotation: wp.mat33,
         seed: int,
-        pass_index: int,
+        first_pass: int,
         ray_count: int,
         bounces: int,
         rr_start: int,
@@ -235,8 +238,12 @@ def trace_kernel(has_geometry: bool):
         light_values: wp.array(dtype=wp.vec3),
     ):
         tid = base + wp.tid()
-        slot = tid // ray_count
-        ray = tid - slot * ray_count
+        per_pass = slots.shape[0] * ray_count
+        pass_offset = tid // per_pass
+        pass_index = first_pass + pass_offset
+        within = tid - pass_offset * per_pass
+        slot = within // ray_count
+        ray = within - slot * ray_count
         local_probe = slots[slot]
         probe = brick_start + local_probe
         origin = positions[local_probe]
@@ -338,7 +345,8 @@ def trace_kernel(has_geometry: bool):
 def accumulate_kernel(order: int):
     """Kernel: one thread per active probe; adds this pass's SH estimates to the brick's sums.
 
-    Inputs: ``base``, ``slots [active]``, ``ray_count``, ``weight`` (``4 pi / ray_count``),
+    Inputs: ``base``, ``slots [active]``, ``ray_count``, ``ray_base`` (the pass's first ray in
+    the buffers: ``pass_offset * active * ray_count``), ``weight`` (``4 pi / ray_count``),
     ``light_weight`` (``1 / ray_count``), and the ray buffers of :func:`trace_kernel`: the
     estimate is ``weight sum_i L_i Y(w_i) + light_weight sum_i sum_k V_ik Y(d_ik)``. In-out, indexed by
     brick-local probe: ``coeff_sum``/``coeff_sum_sq`` ``[brick, coeff_count, 3]`` float64
@@ -356,6 +364,7 @@ def accumulate_kernel(order: int):
         base: int,
         slots: wp.array(dtype=wp.int32),
         ray_count: int,
+        ray_base: int,
         weight: float,
         light_weight: float,
         directions: wp.array(dtype=wp.vec3),
@@ -381,7 +390,7 @@ def accumulate_kernel(order: int):
         acc_d2 = wp.vec4()
         backs = int(0)
         segs = wp.int64(0)
-        start = slot * ray_count
+        start = ray_base + slot * ray_count
         for j in range(ray_count):
             i = start + j
             d = directions[i]

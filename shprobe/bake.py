@@ -393,6 +393,7 @@ class _Baker:
         self.segments_live = 0
         self.live_stats = False
         self.pool = ThreadPoolExecutor(max_workers=self.threads) if (self.threads or 1) > 1 else None
+        self.max_passes_per_launch: int | None = None
 
     #: CPU launches are cut into this many chunks per thread, so uneven paths balance out.
     CHUNKS_PER_THREAD = 4
@@ -476,6 +477,22 @@ class _Baker:
         offsets[still_inside] = 0.0  # filled by dilation at its lattice point
         return offsets, states, fraction_d.numpy()
 
+    #: Most rays one trace launch holds (about 108 bytes of buffers each): passes are launched
+    #: together up to this, so the device is not drained at the end of every pass.
+    MAX_LAUNCH_RAYS = {"cpu": 1 << 20, "cuda": 1 << 22}
+
+    def _pass_group(self, first: int, rays_per_pass: int) -> int:
+        """How many passes from ``first`` one launch traces: all that fit :attr:`MAX_LAUNCH_RAYS`,
+        never past the next pass after which ``target_error`` is tested."""
+        s = self.s
+        last = s.pass_count
+        if s.target_error is not None:
+            last = max(first + 1, min(last, s.min_passes)) if first < s.min_passes else first + 1
+        fit = self.MAX_LAUNCH_RAYS["cuda" if self.device.is_cuda else "cpu"] // max(1, rays_per_pass)
+        if self.max_passes_per_launch is not None:
+            fit = min(fit, self.max_passes_per_launch)
+        return int(max(1, min(last - first, fit)))
+
     def brick(self, start: int, stop: int, report: Callable[[float], None]) -> dict:
         """Bake probes ``start .. stop-1``: the per-probe result arrays of the brick."""
         s, dev = self.s, self.device
@@ -495,12 +512,15 @@ class _Baker:
         active = np.nonzero(states != ProbeState.INVALID)[0].astype(np.int32)
         buf_cap = 0
         weight = float(4.0 * np.pi / rays)
-        for k in range(s.pass_count):
+        k = 0
+        while k < s.pass_count:
             a = active.size
             if a == 0:
                 break
-            if a * rays > buf_cap:
-                buf_cap = a * rays
+            group = self._pass_group(k, a * rays)
+            need = group * a * rays
+            if need > buf_cap:
+                buf_cap = need
                 dirs = wp.empty(buf_cap, dtype=wp.vec3, device=dev)
                 rad = wp.empty(buf_cap, dtype=wp.vec3, device=dev)
                 dist = wp.empty(buf_cap, dtype=float, device=dev)
@@ -509,20 +529,23 @@ class _Baker:
                 light_dirs = wp.empty(3 * buf_cap, dtype=wp.vec3, device=dev)
                 light_vals = wp.empty(3 * buf_cap, dtype=wp.vec3, device=dev)
             slots = self._arr(active, wp.int32)
-            self._launch(self.trace, a * rays,
+            self._launch(self.trace, need,
                          [self.warp_scene.data, positions, slots, start, self.rotation, s.seed, k, rays, s.bounces,
                           s.russian_roulette_start, float(self.ray_epsilon), float(self.max_distance)],
                          [dirs, rad, dist, back, segs, light_dirs, light_vals], min_chunk=64)
-            self._launch(self.accumulate, a,
-                         [slots, rays, weight, 1.0 / rays, dirs, rad, dist, back, segs, light_dirs, light_vals],
-                         [coeff_sum, coeff_sq, vis_sum, back_count, pass_count, seg_count], min_chunk=8)
-            self.rays_traced += a * rays
+            for g in range(group):  # in pass order, so the float64 sums see the same sequence
+                self._launch(self.accumulate, a,
+                             [slots, rays, g * a * rays, weight, 1.0 / rays, dirs, rad, dist, back, segs, light_dirs,
+                              light_vals],
+                             [coeff_sum, coeff_sq, vis_sum, back_count, pass_count, seg_count], min_chunk=8)
+            self.rays_traced += need
+            k += group
             if self.live_stats:
                 self.segments_live = self.segments_traced + int(seg_count.numpy().sum())
-            if s.target_error is not None and k + 1 >= s.min_passes and k + 1 < s.pass_count:
-                err = _stderr(coeff_sum.numpy()[active], coeff_sq.numpy()[active], k + 1)
+            if s.target_error is not None and k >= s.min_passes and k < s.pass_count:
+                err = _stderr(coeff_sum.numpy()[active], coeff_sq.numpy()[active], k)
                 active = active[err.reshape(a, -1).max(axis=1) > s.target_error]
-            report((k + 1) / s.pass_count)
+            report(k / s.pass_count)
 
         passes = pass_count.numpy().astype(np.int64)
         csum, csq = coeff_sum.numpy(), coeff_sq.numpy()
@@ -593,6 +616,7 @@ def bake(
     stop_after_bricks: int | None = None,
     bvh_constructor: str | None = None,
     leaf_size: int | None = None,
+    passes_per_launch: int | None = None,
     **setting_overrides,
 ) -> ProbeVolume:
     """Bake a probe volume of ``scene`` on ``grid``.
@@ -612,7 +636,9 @@ def bake(
     ``bvh_constructor``/``leaf_size`` (``wp.Mesh`` BVH options; default "sah" with
     :data:`CPU_BVH_LEAF_SIZE` triangles per leaf on CPU, "lbvh" with Warp's leaf size on
     CUDA; the BVH decides which of two triangles a ray grazing their shared edge hits, so
-    another BVH may change a few rays' paths and hence the result's last bits). Returns a
+    another BVH may change a few rays' paths and hence the result's last bits),
+    ``passes_per_launch`` (most passes one trace launch holds; default as many as fit
+    :attr:`_Baker.MAX_LAUNCH_RAYS`; never changes the result). Returns a
     :class:`~shprobe.volume.ProbeVolume`.
     """
     if not isinstance(grid, ProbeGrid):
@@ -640,6 +666,8 @@ def bake(
     if isinstance(brick_size, bool) or int(brick_size) < 1:
         raise InvalidArgumentError("brick_size", f"must be a positive integer, got {brick_size}")
     brick_size = int(brick_size)
+    if passes_per_launch is not None and (isinstance(passes_per_launch, bool) or int(passes_per_launch) < 1):
+        raise InvalidArgumentError("passes_per_launch", f"must be a positive integer, got {passes_per_launch}")
     if stop_after_bricks is not None and int(stop_after_bricks) < 0:
         raise InvalidArgumentError("stop_after_bricks", f"must be non-negative, got {stop_after_bricks}")
 
@@ -660,6 +688,7 @@ def bake(
     t0 = time.perf_counter()
     baker = _Baker(scene, grid, s, dev, threads, bvh_constructor, leaf_size)
     baker.live_stats = progress is not None
+    baker.max_passes_per_launch = None if passes_per_launch is None else int(passes_per_launch)
     nc = s.coeff_count
     out = {
         "coefficients": np.zeros((n, nc, 3), np.float32),

@@ -245,6 +245,15 @@ def test_bitwise_identical_across_threads_and_bricks(cornell):
     assert_identical(a, c)
     d = bake(cornell, grid, threads=2, **{**opts, "seed": 8})
     assert not np.array_equal(a.coefficients, d.coefficients)
+    # passes traced one launch each, or several per launch (the default), give the same bits
+    e = bake(cornell, grid, threads=2, passes_per_launch=1, **opts)
+    f = bake(cornell, grid, threads=1, passes_per_launch=3, **opts)
+    assert_identical(a, e)
+    assert_identical(a, f)
+    full = {**opts, "target_error": None}
+    assert_identical(bake(cornell, grid, threads=2, passes_per_launch=1, **full), bake(cornell, grid, threads=2, **full))
+    with pytest.raises(InvalidArgumentError, match="passes_per_launch"):
+        bake(cornell, grid, passes_per_launch=0, **opts)
 
 
 def test_target_error_stops_probes_early(cornell):

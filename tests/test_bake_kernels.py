@@ -181,6 +181,14 @@ def test_probe_ray_directions_are_rotated_fibonacci_sets():
         np.testing.assert_array_equal(vals[:, [0, 2]], 0.0)  # no emitters, no sun
         np.testing.assert_array_equal(outs[2].numpy(), 7.0)  # misses record the max distance
     assert np.abs(seen[0] - seen[1]).max() > 0.1  # a new rotation each pass
+    # both passes in one launch: pass 1 follows pass 0 in the buffers, bit for bit
+    both = [wp.zeros(2 * o.shape[0], dtype=o.dtype, device=dev) for o in outs]
+    launch_split(kb.trace_kernel(False), 2 * probes * rays,
+                 [ws.data, positions, slots, 10, ident, 5, 0, rays, 2, 3, 1e-4, 7.0], both, device=dev)
+    d2 = both[0].numpy().reshape(2, probes, rays, 3)
+    np.testing.assert_array_equal(d2[0], seen[0].astype(np.float32))
+    np.testing.assert_array_equal(d2[1], seen[1].astype(np.float32))
+    np.testing.assert_array_equal(both[6].numpy()[3 * probes * rays:], outs[6].numpy())  # pass 1's light samples
 
 
 # -- accumulation --------------------------------------------------------------------------
@@ -205,7 +213,7 @@ def test_accumulate_matches_numpy_float64(order, rng, device):
     ref_seg = np.zeros(brick, np.int64)
     bound = np.zeros((brick, nc, 3))
     w = 4 * np.pi / rays
-    for _ in range(3):  # three passes
+    for p in range(3):  # three passes
         d = rng.normal(size=(a * rays, 3))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         d = d.astype(np.float32)
@@ -217,9 +225,15 @@ def test_accumulate_matches_numpy_float64(order, rng, device):
         ld /= np.linalg.norm(ld, axis=1, keepdims=True)
         ld = ld.astype(np.float32)
         lv = (rng.exponential(size=(3 * a * rays, 3)) * (rng.uniform(size=(3 * a * rays, 1)) < 0.5)).astype(np.float32)
-        bufs = [wp.array(x, dtype=t, device=dev) for x, t in ((d, wp.vec3), (le, wp.vec3), (dist, float), (back, wp.int32),
-                                                                (seg, wp.int32), (ld, wp.vec3), (lv, wp.vec3))]
-        launch_split(kernel, a, [wp.array(active, dtype=wp.int32, device=dev), rays, float(w), 1.0 / rays, *bufs],
+        # pass p's rays sit after p passes of other rays, as when passes share one trace launch
+        ray_base = p * a * rays
+
+        bufs = [wp.array(np.concatenate([np.full((ray_base * (x.shape[0] // (a * rays)),) + x.shape[1:], 99, x.dtype), x]),
+                         dtype=t, device=dev)
+                for x, t in ((d, wp.vec3), (le, wp.vec3), (dist, float), (back, wp.int32), (seg, wp.int32), (ld, wp.vec3),
+                             (lv, wp.vec3))]
+        launch_split(kernel, a, [wp.array(active, dtype=wp.int32, device=dev), rays, ray_base, float(w), 1.0 / rays,
+                                 *bufs],
                      [sums[0], sums[1], vis, counts[0], counts[1], segs], device=dev, min_chunk=1)
         y = sh.eval_basis_f64(d.astype(np.float64), order).reshape(a, rays, nc)
         l64 = le.astype(np.float64).reshape(a, rays, 3)
