@@ -25,7 +25,7 @@ from .scene import EnvironmentLight, Material, Scene, Sun
 from . import scenes
 from .camera import Camera
 from . import reference
-from .grid import ProbeGrid
+from .grid import ProbeGrid, ProbeLayout
 from .volume import ProbeVolume
 from .bake import BakeSettings, bake
 from . import query
@@ -55,6 +55,7 @@ __all__ = [
     "EnvironmentLight",
     "scenes",
     "ProbeGrid",
+    "ProbeLayout",
     "ProbeVolume",
     "BakeSettings",
     "bake",

@@ -15,13 +15,29 @@ Probe index order: **x fastest**, then y, then z:
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import InvalidArgumentError
 
-__all__ = ["ProbeGrid"]
+__all__ = ["ProbeGrid", "ProbeLayout", "WALL_INSET"]
+
+#: Inset of the outer probes of :attr:`ProbeLayout.WALLS`, as a fraction of the spacing.
+WALL_INSET = 0.15
+
+
+class ProbeLayout(str, enum.Enum):
+    """Where :meth:`ProbeGrid.fit` puts the probes of a box."""
+
+    CENTRES = "centres"
+    """A probe at the centre of each cell of about ``spacing``: the outer probes sit half a
+    cell inside the box, so points near its faces are extrapolated from the last layer."""
+    WALLS = "walls"
+    """The outer probes :data:`WALL_INSET` of a spacing inside the faces, the rest evenly
+    between (the spacing shrinks to fit): points near the faces are interpolated, which is
+    what a room's walls need (DDGI volumes span their room the same way)."""
 
 
 def _vec3(name: str, value, *, positive: bool = False) -> np.ndarray:
@@ -93,16 +109,27 @@ class ProbeGrid:
         resolution=None,
         margin: float = 0.0,
         rotation=None,
+        layout: ProbeLayout | str = ProbeLayout.CENTRES,
     ) -> "ProbeGrid":
-        """A grid filling a scene's bounds (or ``(lo, hi)``), probes at cell centres.
+        """A grid filling a scene's bounds (or ``(lo, hi)``).
 
-        The box ``[lo - margin, hi + margin]`` (in the grid's frame when ``rotation`` is
-        given: the bounds of the scene's vertices turned into it) is cut into cells and a
-        probe sits at each cell's centre, so no probe lies on the box's faces. Give
-        exactly one of ``spacing`` (metres, scalar or ``[3]``: ``ceil(extent / spacing)``
-        cells per axis, the lattice centred in the box) or ``resolution`` (``(nx, ny,
-        nz)``: spacing ``extent / n``). A negative ``margin`` shrinks the box.
+        The box is ``[lo - margin, hi + margin]`` (in the grid's frame when ``rotation`` is
+        given: the bounds of the scene's vertices turned into it); a negative ``margin``
+        shrinks it. Give exactly one of ``spacing`` (metres, scalar or ``[3]``) or
+        ``resolution`` (``(nx, ny, nz)``). ``layout`` (a :class:`ProbeLayout`):
+
+        * ``CENTRES``: ``ceil(extent / spacing)`` cells per axis (or ``resolution``, spacing
+          ``extent / n``), a probe at each cell's centre, the lattice centred in the box;
+        * ``WALLS``: ``max(2, ceil(extent / spacing))`` probes per axis (or ``resolution``),
+          the outer ones :data:`WALL_INSET` of ``spacing`` (at most a quarter of the extent)
+          inside the faces; with ``resolution`` the inset is taken of ``extent / n``. An axis
+          of one probe puts it at the centre.
         """
+        try:
+            layout = ProbeLayout(layout)
+        except ValueError:
+            raise InvalidArgumentError(
+                "layout", f"must be one of {', '.join(m.value for m in ProbeLayout)}, got {layout!r}") from None
         if (spacing is None) == (resolution is None):
             raise InvalidArgumentError("spacing", "give exactly one of spacing= or resolution=")
         rot = _rotation(rotation)
@@ -123,9 +150,14 @@ class ProbeGrid:
         if spacing is not None:
             s = _vec3("spacing", spacing, positive=True)
             res = np.maximum(1, np.ceil(extent / s - 1e-9)).astype(int)
+            if layout is ProbeLayout.WALLS:
+                res = np.maximum(res, 2)
         else:
             res = np.asarray(_resolution(resolution))
             s = extent / res
+        if layout is ProbeLayout.WALLS:
+            inset = np.minimum(WALL_INSET * s, 0.25 * extent)
+            s = np.where(res > 1, (extent - 2.0 * inset) / np.maximum(res - 1, 1), extent)
         first_local = 0.5 * (lo + hi) - 0.5 * s * (res - 1)
         return cls(rot @ first_local, s, tuple(int(r) for r in res), rot)
 

@@ -47,6 +47,7 @@ What is measured
 from __future__ import annotations
 
 import dataclasses
+import enum
 import json
 import math
 import time
@@ -58,7 +59,7 @@ import numpy as np
 
 from . import conventions as cv
 from .errors import InvalidArgumentError
-from .grid import ProbeGrid
+from .grid import ProbeGrid, ProbeLayout
 from .volume import ProbeState, ProbeVolume
 
 __all__ = [
@@ -81,7 +82,6 @@ __all__ = [
     "validate",
     "GLOSSY_F0",
     "DISTANCE_BINS",
-    "WALL_INSET",
 ]
 
 #: Reflectance (``base_color`` of a metal) of the glossy comparison.
@@ -92,8 +92,6 @@ DISTANCE_BINS = (0.0, 0.1, 0.25, 0.5, 1.0, math.inf)
 INSIDE_TEST_RAYS = 32
 #: A candidate point is inside geometry above this back-face fraction (the bake's own threshold).
 INSIDE_THRESHOLD = 0.25
-#: Inset of the outer probes of the ``"walls"`` layout, as a fraction of the spacing.
-WALL_INSET = 0.15
 #: Rays of the distance-to-surface estimate of free-space points.
 DISTANCE_RAYS = 64
 
@@ -132,8 +130,8 @@ class ValidateSettings:
     scene's longest extent."""
     spacing: float | None = None
     """Probe spacing of the baked volume, metres (overrides ``spacing_fraction``)."""
-    layout: str = "centres"
-    """Probe layout of the baked volumes: ``"centres"`` or ``"walls"`` (see :func:`default_grid`)."""
+    layout: ProbeLayout = ProbeLayout.CENTRES
+    """Probe layout of the baked volumes (:class:`~shprobe.grid.ProbeLayout`, or its value)."""
     rays: int = 1024
     """Rays per probe of the baked volume."""
     order: int = 2
@@ -205,8 +203,11 @@ class ValidateSettings:
             if not (math.isfinite(s) and s > 0.0):
                 raise InvalidArgumentError("spacing", f"must be a positive number of metres, got {self.spacing}")
             object.__setattr__(self, "spacing", s)
-        if self.layout not in ("centres", "walls"):
-            raise InvalidArgumentError("layout", f"must be 'centres' or 'walls', got {self.layout!r}")
+        try:
+            object.__setattr__(self, "layout", ProbeLayout(self.layout))
+        except ValueError:
+            raise InvalidArgumentError(
+                "layout", f"must be one of {', '.join(m.value for m in ProbeLayout)}, got {self.layout!r}") from None
         rough = tuple(float(r) for r in self.roughness)
         if any(not 0.0 < r <= 1.0 for r in rough):
             raise InvalidArgumentError("roughness", f"values must lie in (0, 1], got {list(rough)}")
@@ -539,26 +540,13 @@ def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.
 
 
 def default_grid(scene, *, spacing: float | None = None, spacing_fraction: float = 1.0 / 8.0,
-                 layout: str = "centres") -> ProbeGrid:
-    """The grid :func:`validate` bakes, about ``spacing`` metres apart (default ``spacing_fraction`` of
-    the scene's longest extent).
-
-    ``layout`` ``"centres"``: probes at the cell centres of the scene's bounds
-    (:meth:`ProbeGrid.fit`, as ``shprobe bake`` places them), half a cell from the walls;
-    ``"walls"``: the outer probes :data:`WALL_INSET` of a spacing inside the bounds, so points
-    near the walls are interpolated rather than extrapolated (the spacing shrinks to fit).
-    """
+                 layout: ProbeLayout | str = ProbeLayout.CENTRES) -> ProbeGrid:
+    """The grid :func:`validate` bakes: :meth:`ProbeGrid.fit` of the scene's bounds with
+    ``layout``, about ``spacing`` metres apart (default ``spacing_fraction`` of the scene's
+    longest extent)."""
     lo, hi = scene.bounds
     s = float(spacing) if spacing is not None else float(np.max(hi - lo)) * float(spacing_fraction)
-    if layout == "centres":
-        return ProbeGrid.fit(scene, spacing=s)
-    if layout != "walls":
-        raise InvalidArgumentError("layout", f"must be 'centres' or 'walls', got {layout!r}")
-    extent = hi - lo
-    count = np.maximum(2, np.ceil(extent / s - 1e-9).astype(int))
-    inset = np.minimum(WALL_INSET * s, 0.25 * extent)
-    step = (extent - 2.0 * inset) / (count - 1)
-    return ProbeGrid(origin=lo + inset, spacing=step, resolution=tuple(int(c) for c in count))
+    return ProbeGrid.fit(scene, spacing=s, layout=layout)
 
 
 def _bake(scene, grid: ProbeGrid, *, rays: int, order: int, bounces: int, seed: int, device) -> ProbeVolume:
@@ -797,6 +785,8 @@ class ValidationData:
 
 
 def _jsonable(x):
+    if isinstance(x, enum.Enum):
+        return x.value
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         return {f.name: _jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
     if isinstance(x, dict):

@@ -116,3 +116,34 @@ def test_million_probe_grid_is_cheap():
     assert g.probe_count == 1_000_000
     p = g.positions(np.array([0, 999_999]))
     np.testing.assert_allclose(p, [[0.05, 0.05, 0.05], [9.95, 9.95, 9.95]])
+
+
+def test_fit_walls_layout_insets_the_outer_probes():
+    from shprobe.grid import WALL_INSET, ProbeLayout
+
+    lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([3.0, 1.0, 2.5])
+    g = ProbeGrid.fit((lo, hi), spacing=0.5, layout=ProbeLayout.WALLS)
+    assert g.resolution == (8, 2, 2)  # ceil(extent / spacing), at least 2
+    pos = g.positions()
+    inset = np.minimum(WALL_INSET * 0.5, 0.25 * (hi - lo))
+    np.testing.assert_allclose(pos.min(axis=0), lo + inset, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pos.max(axis=0), hi - inset, rtol=0, atol=1e-12)
+    # evenly spaced between the insets; "walls" by value works the same
+    np.testing.assert_allclose(g.spacing, (hi - lo - 2 * inset) / (np.array(g.resolution) - 1), rtol=1e-12)
+    assert ProbeGrid.fit((lo, hi), spacing=0.5, layout="walls").to_dict() == g.to_dict()
+    # with a resolution, one probe on an axis sits at the centre
+    one = ProbeGrid.fit((lo, hi), resolution=(1, 3, 2), layout="walls")
+    p = one.positions()
+    np.testing.assert_allclose(p[:, 0], 1.0, atol=1e-12)
+    np.testing.assert_allclose([p[:, 1].min(), p[:, 1].max()], [WALL_INSET / 3, 1 - WALL_INSET / 3], atol=1e-12)
+    # a rotated grid insets along its own axes
+    rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    r = ProbeGrid.fit((lo, hi), spacing=0.5, layout="walls", rotation=rot)
+    local = r.positions() @ rot
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) @ rot
+    llo, lhi = corners.min(axis=0), corners.max(axis=0)
+    linset = np.minimum(WALL_INSET * 0.5, 0.25 * (lhi - llo))
+    np.testing.assert_allclose(local.min(axis=0), llo + linset, atol=1e-12)
+    np.testing.assert_allclose(local.max(axis=0), lhi - linset, atol=1e-12)
+    with pytest.raises(InvalidArgumentError, match="layout"):
+        ProbeGrid.fit((lo, hi), spacing=0.5, layout="corners")

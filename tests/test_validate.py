@@ -253,7 +253,8 @@ def test_bake_stderr_matches_perturbed_volumes(rng):
 
 def test_wall_layout_puts_the_outer_probes_just_inside_the_bounds():
     from shprobe.scenes import load
-    from shprobe.validate import WALL_INSET, default_grid
+    from shprobe.grid import WALL_INSET
+    from shprobe.validate import default_grid
 
     scene = load("cornell_box")
     lo, hi = scene.bounds

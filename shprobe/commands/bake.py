@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shprobe.grid import ProbeLayout
+
 #: Probes along the longest axis of the scene when neither --spacing nor --resolution is given.
 DEFAULT_PROBES_LONGEST_AXIS = 8
 
@@ -30,6 +32,9 @@ def register(subparsers) -> None:
     grid.add_argument("--resolution", type=int, nargs=3, metavar=("X", "Y", "Z"), help="probe count per axis")
     p.add_argument("--margin", type=float, default=0.0, metavar="M",
                    help="grow (or, negative, shrink) the scene bounds by M metres before fitting (default 0)")
+    p.add_argument("--layout", choices=[m.value for m in ProbeLayout], default=ProbeLayout.CENTRES.value,
+                   help="probes at the cell centres of the bounds (default) or the outer probes just inside "
+                   "the walls ('walls': surfaces near the walls are interpolated, not extrapolated)")
     p.add_argument("--rays", type=int, default=256, metavar="N", help="ray budget per probe (default 256)")
     p.add_argument("--rays-per-pass", type=int, default=None, metavar="N",
                    help="rays per probe per pass (default: --rays / 8, at most 64)")
@@ -65,15 +70,16 @@ def run(args) -> int:
     for w in caught:
         print(f"warning: {w.message}")
     if args.spacing is not None:
-        grid = ProbeGrid.fit(scene, spacing=args.spacing, margin=args.margin)
+        grid = ProbeGrid.fit(scene, spacing=args.spacing, margin=args.margin, layout=args.layout)
     elif args.resolution is not None:
-        grid = ProbeGrid.fit(scene, resolution=tuple(args.resolution), margin=args.margin)
+        grid = ProbeGrid.fit(scene, resolution=tuple(args.resolution), margin=args.margin, layout=args.layout)
     else:
         lo, hi = scene.bounds
         longest = float(np.max(hi - lo + 2.0 * args.margin))
         if not longest > 0.0:
             raise InvalidArgumentError("margin", "leaves an empty box")
-        grid = ProbeGrid.fit(scene, spacing=longest / DEFAULT_PROBES_LONGEST_AXIS, margin=args.margin)
+        grid = ProbeGrid.fit(scene, spacing=longest / DEFAULT_PROBES_LONGEST_AXIS, margin=args.margin,
+                               layout=args.layout)
     # settings are checked before the progress bar starts, so an error stays one line
     BakeSettings(rays_per_probe=args.rays, rays_per_pass=args.rays_per_pass, bounces=args.bounces,
                  order=args.order, seed=args.seed, target_error=args.target_error)

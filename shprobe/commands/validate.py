@@ -12,6 +12,8 @@ import shlex
 import sys
 import time
 
+from shprobe.grid import ProbeLayout
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -28,7 +30,7 @@ def register(subparsers) -> None:
     bake.add_argument("--rays", type=int, metavar="N", help="rays per probe (default 1024)")
     bake.add_argument("--order", type=int, metavar="L", help="SH order (default 2)")
     bake.add_argument("--bounces", type=int, metavar="B", help="diffuse bounces of the bakes (default 16)")
-    bake.add_argument("--layout", choices=("centres", "walls"), default=None,
+    bake.add_argument("--layout", choices=[m.value for m in ProbeLayout], default=None,
                       help="probes at cell centres of the scene bounds (default, as `shprobe bake`) or with the "
                       "outer probes just inside the walls")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of points, reference and bakes (default 0)")
