@@ -1,8 +1,10 @@
 """Ground truth: a numpy wavefront path tracer on Embree (embreex), independent of the Warp kernels.
 
-It shares only the scene model (:mod:`shprobe.scene`: geometry, materials and the light
-samplers) and the conventions (:mod:`shprobe.conventions`) with the Warp bake, so when
-the two agree it means something.
+It shares only the scene model (:mod:`shprobe.scene`: geometry, materials and the lights'
+definitions, including their sampling pdfs: the environment's texel pdf table, the emitter
+list's CDF and area pdfs, the sun's cone) and the conventions (:mod:`shprobe.conventions`)
+with the Warp bake, so when the two agree it means something. It draws its light samples
+itself, from those tables.
 
 Transport (as :mod:`shprobe.scene` defines it)
 -----------------------------------------------
@@ -31,10 +33,18 @@ Statistics
 Each query point gets ``spp`` independent samples (paths); a result holds their mean and
 its standard error ``sqrt(sample variance / spp)`` (NaN for ``spp = 1``). Random numbers
 are counter-based (a splitmix64 hash of the seed, the sample's global index
-``point * spp + sample``, the segment and the dimension), so a fixed seed gives the same
-samples whatever the thread count or chunk size; per-point statistics are combined over
-fixed chunk boundaries in a fixed order, so the result is bit-identical across thread
-counts (and equal to rounding across chunk sizes).
+``point * spp + sample``, the segment and the dimension: one 64-bit hash per dimension slot,
+giving a 53-bit uniform for discrete choices and Russian roulette, or two 24-bit float32
+uniforms for directions and points), so a fixed seed gives the same samples whatever the
+thread count or chunk size; per-point statistics are combined over fixed chunk boundaries
+in a fixed order, so the result is bit-identical across thread counts (and equal to
+rounding across chunk sizes).
+
+Numerics: path state is float32 structure-of-arrays (``[3, N]`` rows; Embree traces float32
+rays anyway), per-path radiance is summed and the statistics are kept in float64, and so
+are the pdfs of the first (query) vertex of :func:`probe_sh`. Environment texels and long
+emitter lists are drawn from Walker alias tables built from the scene's own probabilities;
+cosine-weighted directions are ``normalize(n + s)`` with ``s`` uniform on the sphere.
 
 Chunks of ``chunk_size`` paths run on a thread pool of ``threads`` workers (every core by
 default; Embree and numpy's array loops release the GIL). Each call builds the Embree BVH
@@ -54,6 +64,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import conventions as cv
 from . import sampling as smp
 from ._arrays import check_array, check_directions, cpu_thread_count
 from .camera import Camera
@@ -78,7 +89,7 @@ __all__ = [
 
 DEFAULT_MAX_DEPTH = 64
 DEFAULT_RR_DEPTH = 4
-DEFAULT_CHUNK_SIZE = 1 << 15
+DEFAULT_CHUNK_SIZE = 1 << 16
 #: Most paths per point (2**30): sample indices are hashed as 64-bit point x spp + sample.
 MAX_SPP = 1 << 30
 #: Highest SH band of :func:`sh_basis` (Sloan's polynomial forms through band 4).
@@ -123,19 +134,24 @@ class Estimate:
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX2 = np.uint64(0x94D049BB133111EB)
+_S11, _S27, _S30, _S31, _S40 = (np.uint64(s) for s in (11, 27, 30, 31, 40))
+_F24 = np.float32(2.0**-24)
 #: Random dimensions reserved per path vertex.
 _DIMS = 16
-# Dimension slots within a vertex.
+# Dimension slots within a vertex (one 64-bit hash each): emitter pick, emitter point (two
+# 24-bit uniforms), environment texel, environment azimuth, sun cone (two), BSDF sample (two,
+# or slots 7-8 at 53 bits each for the GGX and sphere samplers), Russian roulette, pixel (two).
 _SLOT_EMITTER, _SLOT_ENV, _SLOT_SUN, _SLOT_BSDF, _SLOT_RR, _SLOT_PIXEL = 0, 3, 5, 7, 9, 10
 
 
 def _mix64(x: np.ndarray) -> np.ndarray:
-    """The splitmix64 finaliser (S. Vigna), elementwise on uint64 arrays (wrapping arithmetic)."""
-    x = x ^ (x >> np.uint64(30))
-    x = x * _MIX1
-    x = x ^ (x >> np.uint64(27))
-    x = x * _MIX2
-    return x ^ (x >> np.uint64(31))
+    """The splitmix64 finaliser (S. Vigna), elementwise on uint64 arrays (wrapping arithmetic); a new array."""
+    x = x ^ (x >> _S30)
+    x *= _MIX1
+    x ^= x >> _S27
+    x *= _MIX2
+    x ^= x >> _S31
+    return x
 
 
 def _path_keys(seed: int, sample_ids: np.ndarray) -> np.ndarray:
@@ -143,76 +159,234 @@ def _path_keys(seed: int, sample_ids: np.ndarray) -> np.ndarray:
     return _mix64(_mix64(sample_ids.astype(np.uint64) + seed_key))
 
 
+def _hash(keys: np.ndarray, vertex: int, slot: int) -> np.ndarray:
+    """``[len(keys)]`` uint64 hashes of dimension ``vertex * _DIMS + slot`` of each path."""
+    return _mix64(keys + np.uint64(((vertex * _DIMS + slot + 1) * 0x9E3779B97F4A7C15) & 0xFFFFFFFFFFFFFFFF))
+
+
+def _unit64(bits: np.ndarray) -> np.ndarray:
+    """float64 uniforms in [0, 1) from the top 53 bits of hashes."""
+    return (bits >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+def _pair24(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two integers in [0, 2**24) as float32 (exact) from one hash: bits 40-63 and 8-31."""
+    return (bits >> _S40).astype(np.float32), (bits.astype(np.uint32) >> np.uint32(8)).astype(np.float32)
+
+
+def _pair32(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two float32 uniforms in [0, 1) from one hash: :func:`_pair24` / 2**24 (exact: never 1)."""
+    hi, lo = _pair24(bits)
+    hi *= _F24
+    lo *= _F24
+    return hi, lo
+
+
 def _uniforms(keys: np.ndarray, vertex: int, slot: int, count: int) -> np.ndarray:
-    """``[len(keys), count]`` uniforms in [0, 1) of dimensions ``vertex * _DIMS + slot + j``."""
-    out = np.empty((keys.shape[0], count))
-    for j in range(count):
-        offset = np.uint64(((vertex * _DIMS + slot + j + 1) * 0x9E3779B97F4A7C15) & 0xFFFFFFFFFFFFFFFF)
-        x = _mix64(keys + offset)
-        out[:, j] = (x >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
-    return out
+    """``[len(keys), count]`` float64 uniforms in [0, 1) of dimensions ``vertex * _DIMS + slot + j``."""
+    return np.stack([_unit64(_hash(keys, vertex, slot + j)) for j in range(count)], axis=1)
 
 
 # --------------------------------------------------------------------------------------
-# BSDFs at a set of vertices (numpy arrays of one row per vertex)
+# Small numpy helpers. Vectors are structure-of-arrays ``[3, N]`` float32 (rows contiguous):
+# numpy's fast paths are 1-D loops, and row-wise fancy indexing of ``[N, 3]`` arrays is slow.
+
+_F32 = np.float32
+_INV_PI = 1.0 / np.pi
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column-wise dot products ``[N]`` of ``[3, N]`` arrays."""
+    return np.einsum("ij,ij->j", a, b)
+
+
+def _gather(table: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Columns ``idx`` (in range) of a ``[R, T]`` table, ``[R, len(idx)]``."""
+    return np.take(table, idx, axis=1, mode="wrap")  # no bounds checks: a fifth faster than "raise"
+
+
+def _aos(parts) -> np.ndarray:
+    """The ``[N, 3]`` C-contiguous float32 rows Embree reads, from ``[3, K]`` parts laid end to end."""
+    if len(parts) == 1:
+        p = parts[0]
+        return np.stack((p[0], p[1], p[2]), axis=1)
+    out = np.empty((sum(p.shape[1] for p in parts), 3), _F32)
+    s = 0
+    for p in parts:
+        e = s + p.shape[1]
+        for c in range(3):
+            out[s:e, c] = p[c]
+        s = e
+    return out
+
+
+def _soa(a: np.ndarray) -> np.ndarray:
+    """``[N, 3]`` rows as ``[3, N]`` float32."""
+    return np.ascontiguousarray(np.asarray(a).T, dtype=_F32)
+
+
+def _add(acc: np.ndarray, rows: np.ndarray, value: np.ndarray) -> None:
+    """``acc[:, rows] += value`` for distinct ``rows`` (``acc [3, n]`` float64, ``value [3, K]``)."""
+    for c in range(3):  # 1-D fancy indexing: far faster than a 2-D ``acc[:, rows]``
+        a = acc[c]
+        a[rows] += value[c]
+
+
+#: Emitter lists up to this long are sampled by comparisons with their CDF.
+_FEW_EMITTERS = 8
+
+
+class _Alias:
+    """Walker's alias table for drawing index ``k`` with probability ``weights[k] / sum(weights)`` in O(1).
+
+    Built without a Python loop by the sweeping construction of Huebschle-Schneider and
+    Sanders ("Parallel Weighted Random Sampling", 2019): light items (weight below the
+    mean) are filled by heavy items in order, which two prefix sums and searches decide.
+    """
+
+    def __init__(self, weights: np.ndarray):
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        k = w.shape[0]
+        w = w * (k / w.sum())
+        light = np.flatnonzero(w < 1.0)
+        heavy = np.flatnonzero(w >= 1.0)
+        if heavy.size == 0:  # rounding: every weight a hair below the mean
+            heavy = np.array([int(np.argmax(w))])
+            light = np.setdiff1d(np.arange(k), heavy)
+        prob = w.copy()
+        alias = np.arange(k)
+        if light.size:
+            deficit = np.concatenate([[0.0], np.cumsum(1.0 - w[light])])  # before each light, then the total
+            excess = np.cumsum(w[heavy] - 1.0)
+            # A light item is filled by the heavy item active when the sweep reaches it.
+            j = np.minimum(np.searchsorted(excess, deficit[:-1], side="right"), heavy.size - 1)
+            alias[light] = heavy[j]
+            # A heavy item keeps what its lights leave: 1 minus the overshoot past its excess, and
+            # lends the rest of its bucket to the next heavy item.
+            q = np.searchsorted(deficit, excess, side="left")
+            over = np.where(q < deficit.size, deficit[np.minimum(q, deficit.size - 1)] - excess, 0.0)
+            prob[heavy] = np.clip(1.0 - over, 0.0, 1.0)
+            alias[heavy[:-1]] = heavy[1:]
+        prob[heavy[-1:]] = 1.0
+        alias[heavy[-1:]] = heavy[-1:]
+        self.size = k
+        self.prob = prob
+        self.alias = alias
+
+    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Indices ``[N]`` for float64 uniforms ``u``, and ``u``'s remainder ``[N]`` in [0, 1) (a fresh uniform)."""
+        x = u * self.size
+        m = x.astype(np.intp)
+        np.minimum(m, self.size - 1, out=m)
+        f = x - m
+        p = self.prob[m]
+        other = f >= p
+        k = np.where(other, self.alias[m], m)
+        r = np.where(other, (f - p) / np.where(other, 1.0 - p, 1.0), f / np.where(other, 1.0, p))
+        return k, np.minimum(r, 1.0 - 2.0**-53)
+
+
+# --------------------------------------------------------------------------------------
+# BSDFs at a set of vertices. Each has ``cos(wi [3, K])`` (the cosine that decides which light
+# samples count, None for free points), ``value(rows, wi, cos) -> (f cos [3, K], pdf [K])`` at
+# light samples along ``wi [3, K]`` with that cosine, and ``sample(keys, vertex) -> (wi [3, N],
+# f cos / pdf [3, N], pdf [N])``.
+
+
+def _cosine_directions(normal: np.ndarray, bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cosine-weighted unit directions ``[3, N]`` about unit ``normal [3, N]``, and their pdf ``cos / pi``.
+
+    ``normalize(normal + s)`` with ``s`` uniform on the unit sphere is cosine distributed
+    about ``normal``, and its cosine is ``|normal + s| / 2`` (no tangent frame needed).
+    """
+    a, b = _pair24(bits)  # u0 = a / 2**24, u1 = b / 2**24
+    d = np.empty_like(normal)
+    np.multiply(a, _F32(-(2.0**-23)), out=d[2])
+    d[2] += 1.0  # z = 1 - 2 u0
+    r = 16777216.0 - a
+    r *= a
+    np.sqrt(r, out=r)
+    r *= _F32(2.0**-23)  # sqrt(1 - z^2) = 2 sqrt(u0 (1 - u0))
+    b *= _F32(2.0 * np.pi * 2.0**-24)  # phi
+    np.multiply(r, np.cos(b), out=d[0])
+    np.multiply(r, np.sin(b), out=d[1])
+    d += normal
+    length = np.sqrt(_dot(d, d))
+    bad = length < 1e-6  # s = -normal: measure zero
+    if bad.any():
+        d[:, bad] = normal[:, bad]
+        length[bad] = 2.0
+    d /= length
+    return d, length * _F32(0.5 / np.pi)
 
 
 class _Lambert:
-    """``f = albedo / pi`` about unit normals (``albedo = pi`` turns it into the irradiance integrand)."""
+    """``f cos = weight * max(0, n.wi) / pi`` about unit normals ``[3, N]`` (``weight`` the albedo, times any throughput)."""
 
-    def __init__(self, normal: np.ndarray, albedo: np.ndarray):
+    def __init__(self, normal: np.ndarray, weight: np.ndarray):
         self.normal = normal
-        self.albedo = albedo
+        self.weight = weight
 
-    def eval(self, rows: np.ndarray, wi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        c = np.maximum(0.0, np.einsum("ij,ij->i", self.normal[rows], wi))
-        return self.albedo[rows] * (c / np.pi)[:, None], c / np.pi
+    def cos(self, wi: np.ndarray) -> np.ndarray:
+        return _dot(self.normal, wi)
 
-    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        local, pdf = smp.sample_cosine_hemisphere(u)
-        t, b = smp.orthonormal_basis(self.normal)
-        return smp.to_world(local, t, b, self.normal), self.albedo.copy(), pdf
+    def value(self, rows: np.ndarray, wi: np.ndarray, cos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c = cos * _F32(_INV_PI)
+        return _gather(self.weight, rows) * c, c
+
+    def sample(self, keys: np.ndarray, vertex: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d, pdf = _cosine_directions(self.normal, _hash(keys, vertex, _SLOT_BSDF))
+        return d, self.weight, pdf
 
 
 class _GGX:
-    """GGX specular reflection seen from ``wo`` (unit, towards the viewer), visible-normal sampled."""
+    """GGX specular reflection seen from ``wo`` (unit, towards the viewer), visible-normal sampled (float64 rows)."""
 
     def __init__(self, normal: np.ndarray, wo: np.ndarray, alpha: np.ndarray, f0: np.ndarray):
-        self.normal = normal
+        self.rows_normal = normal
+        self.normal = _soa(normal)
         self.t, self.b = smp.orthonormal_basis(normal)
         self.wo_local = smp.to_local(wo, self.t, self.b, normal)
         self.alpha = alpha
         self.f0 = f0
 
-    def eval(self, rows: np.ndarray, wi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        wi_l = smp.to_local(wi, self.t[rows], self.b[rows], self.normal[rows])
-        wo_l, a = self.wo_local[rows], self.alpha[rows]
-        return smp.ggx_brdf_cos(wo_l, wi_l, a, self.f0[rows]), smp.ggx_reflection_pdf(wo_l, wi_l, a)
+    def cos(self, wi: np.ndarray) -> np.ndarray:
+        return _dot(self.normal, wi)
 
-    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def value(self, rows: np.ndarray, wi: np.ndarray, cos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        wi_l = smp.to_local(wi.T.astype(np.float64), self.t[rows], self.b[rows], self.rows_normal[rows])
+        wo_l, a = self.wo_local[rows], self.alpha[rows]
+        f_cos = smp.ggx_brdf_cos(wo_l, wi_l, a, self.f0[rows])
+        return _soa(f_cos), smp.ggx_reflection_pdf(wo_l, wi_l, a).astype(_F32)
+
+    def sample(self, keys: np.ndarray, vertex: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u = _uniforms(keys, vertex, _SLOT_BSDF, 2)
         h = smp.sample_ggx_vndf(self.wo_local, self.alpha, u)
         wi_l = smp.reflect(self.wo_local, h)
         f_cos = smp.ggx_brdf_cos(self.wo_local, wi_l, self.alpha, self.f0)
         pdf = smp.ggx_reflection_pdf(self.wo_local, wi_l, self.alpha)
         ok = pdf > 0.0
         weight = np.where(ok[:, None], f_cos / np.where(ok, pdf, 1.0)[:, None], 0.0)
-        return smp.to_world(wi_l, self.t, self.b, self.normal), weight, pdf
+        return _soa(smp.to_world(wi_l, self.t, self.b, self.rows_normal)), _soa(weight), pdf.astype(_F32)
 
 
 class _Sphere:
-    """The whole sphere of directions at free points, uniformly sampled (``f cos = 1``)."""
+    """The whole sphere of directions at free points, uniformly sampled (``f cos = 1``; weights and pdfs float64)."""
 
     normal = None
 
     def __init__(self, count: int):
         self.count = count
 
-    def eval(self, rows: np.ndarray, wi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.ones((rows.shape[0], 3)), np.full(rows.shape[0], smp.UNIFORM_SPHERE_PDF)
+    def cos(self, wi: np.ndarray) -> None:
+        return None
 
-    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        d, pdf = smp.sample_uniform_sphere(u)
-        return d, np.full((u.shape[0], 3), 1.0 / smp.UNIFORM_SPHERE_PDF), pdf
+    def value(self, rows: np.ndarray, wi: np.ndarray, cos) -> tuple[np.ndarray, np.ndarray]:
+        return np.ones((3, rows.shape[0])), np.full(rows.shape[0], smp.UNIFORM_SPHERE_PDF)
+
+    def sample(self, keys: np.ndarray, vertex: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d, pdf = smp.sample_uniform_sphere(_uniforms(keys, vertex, _SLOT_BSDF, 2))
+        return _soa(d), np.full((3, keys.shape[0]), 1.0 / smp.UNIFORM_SPHERE_PDF), pdf
 
 
 # --------------------------------------------------------------------------------------
@@ -232,38 +406,91 @@ class PreparedScene:
         self.scene = scene
         pos = np.asarray(scene.positions, dtype=np.float64)
         idx = np.asarray(scene.indices, dtype=np.int64).reshape(-1, 3)
-        self.triangle_count = int(idx.shape[0])
+        self.triangle_count = t_count = int(idx.shape[0])
         lo, hi = (pos.min(axis=0), pos.max(axis=0)) if pos.size else (np.zeros(3), np.zeros(3))
         size = max(float(np.linalg.norm(hi - lo)), float(np.abs(np.concatenate([lo, hi])).max()), 1e-3)
         #: Ray-origin offset along the geometric normal, metres.
         self.offset = OFFSET_SCALE * size
         self.embree = None
         self.emitters = None
-        if self.triangle_count:
+        if t_count:
             from embreex import rtcore_scene as rtcs
             from embreex.mesh_construction import TriangleMesh
 
-            self.v0 = pos[idx[:, 0]]
-            self.e1 = pos[idx[:, 1]] - self.v0
-            self.e2 = pos[idx[:, 2]] - self.v0
-            ng = np.cross(self.e1, self.e2)
+            v0 = pos[idx[:, 0]]
+            ng = np.cross(pos[idx[:, 1]] - v0, pos[idx[:, 2]] - v0)
             length = np.linalg.norm(ng, axis=1, keepdims=True)
+            #: ``[T, 3]`` float64 unit geometric normals (what :mod:`shprobe.validate` reads).
             self.normal = np.where(length > 0.0, ng / np.where(length > 0.0, length, 1.0), 0.0)
-            mids = np.asarray(scene.material_ids, dtype=np.int64)
-            self.albedo = np.array([m.diffuse_albedo for m in scene.materials], dtype=np.float64)[mids]
-            self.emission = np.array([m.emission for m in scene.materials], dtype=np.float64).reshape(-1, 3)[mids]
+            #: The same, ``[3, T]`` float32, for the tracer.
+            self.normals = _soa(self.normal)
+            mats = scene.materials
+            albedo = np.array([m.diffuse_albedo for m in mats], dtype=np.float64).reshape(-1, 3)
+            emission = np.array([m.emission for m in mats], dtype=np.float64).reshape(-1, 3)
+            #: ``[T + 1]`` material of each triangle; entry ``-1`` (Embree's miss) is an extra black material.
+            self.triangle_material = np.full(t_count + 1, len(mats), np.intp)
+            self.triangle_material[:t_count] = np.asarray(scene.material_ids, dtype=np.intp)
+            #: ``[3, M + 1]`` float32 albedo and emission of each material (and the black one).
+            self.material_albedo = _soa(np.concatenate([albedo, np.zeros((1, 3))]))
+            self.material_emission = _soa(np.concatenate([emission, np.zeros((1, 3))]))
+            #: ``[M + 1]`` whether a material scatters (non-zero albedo) or emits.
+            self.material_scatters = np.concatenate([albedo.max(axis=1) > 0.0, [False]])
+            self.material_emits = np.concatenate([emission.max(axis=1) > 0.0, [False]])
             self.embree = rtcs.EmbreeScene()
             TriangleMesh(self.embree, np.ascontiguousarray(pos, dtype=np.float32), np.ascontiguousarray(idx, dtype=np.int32))
             # The first query commits (builds the BVH); do it here, not racing in the pool.
             self.embree.run(np.zeros((1, 3), np.float32), np.array([[0.0, 1.0, 0.0]], np.float32))
-            if np.any(self.emission > 0.0):
+            if np.any(emission[np.asarray(scene.material_ids, dtype=np.intp)] > 0.0):
                 em = scene.emitters
                 if len(em.triangles):
                     self.emitters = em
+                    self._prepare_emitters(em, t_count)
         self.env = scene.environment
+        if self.env is not None:
+            self._prepare_environment(self.env)
         self.sun = scene.sun
         if self.sun is not None:
             self.sun_radiance = np.asarray(self.sun.radiance, dtype=np.float64).reshape(3)
+            t, b, n = self.sun.frame
+            #: ``[3, 3]`` float32 columns: the cone's tangent, bitangent and axis.
+            self.sun_frame = np.stack([t, b, n], axis=1).astype(_F32)
+            self.sun_direction = np.asarray(self.sun.direction, dtype=np.float64)
+            self.sun_pdf = 1.0 / self.sun.solid_angle
+            self.sun_cos_half = self.sun.cos_half_angle
+
+    def _prepare_emitters(self, em, t_count: int) -> None:
+        c = np.asarray(em.corners, dtype=np.float64)
+        #: ``[12, E]`` float32 geometry of each emitter, ``v0, e1, e2`` (its points are
+        #: ``v0 + b1 e1 + b2 e2``) and unit normal; ``[4, E]`` its radiance and area pdf.
+        self.emitter_geometry = np.concatenate([_soa(c[:, 0]), _soa(c[:, 1] - c[:, 0]), _soa(c[:, 2] - c[:, 0]),
+                                                _soa(em.normals)])
+        self.emitter_shading = np.concatenate([_soa(em.radiance), np.asarray(em.pdf_area_of_emitter, dtype=_F32)[None]])
+        #: Emitter selection: a few are picked by comparing with the CDF, more by an alias table.
+        self.emitter_cdf = np.asarray(em.cdf, dtype=np.float64)[:-1]
+        self.emitter_pick = _Alias(np.diff(em.cdf_with_zero)) if len(em) > _FEW_EMITTERS else None
+        #: ``[T]`` float32 area pdf of light sampling on each scene triangle (0 off the light list).
+        self.triangle_pdf_area = np.asarray(em.pdf_area_by_triangle[:t_count], dtype=_F32)
+
+    def _prepare_environment(self, env) -> None:
+        h, w = env.height, env.width
+        img = np.asarray(env.image, dtype=np.float64) * env.intensity
+        # Padded by one texel all round (wrapping in u, clamped in v), so bilinear lookups need no index fix-ups.
+        img = np.concatenate([img[:, -1:], img, img[:, :1]], axis=1)
+        img = np.concatenate([img[:1], img, img[-1:]], axis=0)
+        #: ``[3, (H + 2) (W + 2)]`` float32 radiance of the padded map.
+        self.env_image = _soa(img.reshape(-1, 3))
+        self.env_size = (h, w)
+        #: ``[H W]`` float64 solid-angle pdf of each texel (the scene's :meth:`EnvironmentLight.pdf`).
+        self.env_pdf = np.asarray(env.pdf_table, dtype=np.float64).reshape(-1)
+        solid = cv.latlong_texel_solid_angles(h, w)
+        self.env_pick = _Alias((np.asarray(env.pdf_table, dtype=np.float64) * solid[:, None]).reshape(-1))
+        rows = np.repeat(np.arange(h), w)
+        edges = np.asarray(env.cos_edges, dtype=np.float64)
+        #: Per texel: cos(theta) at its top edge, its span in cos(theta), and its left edge in u.
+        self.env_texel_cos = edges[rows].astype(_F32)
+        self.env_texel_dcos = (edges[rows + 1] - edges[rows]).astype(_F32)
+        self.env_texel_u = (np.tile(np.arange(w), h) / w).astype(_F32)
+        self.env_rotation = (float(np.cos(env.rotation)), float(np.sin(env.rotation)))
 
 
 def prepare(scene: Scene) -> PreparedScene:
@@ -285,27 +512,29 @@ class _Tracer:
 
     # -- Embree queries ------------------------------------------------------------------
 
-    def intersect(self, o: np.ndarray, d: np.ndarray):
-        """``(triangle [N] (-1 on a miss), t [N], b1 [N], b2 [N])`` of the closest hits."""
-        n = o.shape[0]
+    def intersect(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(triangle [N] (-1 on a miss), miss [N] bool, t [N] float32)`` of the closest hits of ``[3, N]`` rays."""
+        n = o.shape[1]
         if self.embree is None or n == 0:
-            return np.full(n, -1, np.int64), np.full(n, np.inf), np.zeros(n), np.zeros(n)
-        o32, d32 = np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32)
+            return np.full(n, -1, np.intp), np.ones(n, bool), np.full(n, np.inf, _F32)
+        o32, d32 = _aos([o]), _aos([d])
         self._count("intersect", o32, d32, None)
         r = self.embree.run(o32, d32, output=1)
-        tri = r["primID"].astype(np.int64)
-        tri[r["geomID"] < 0] = -1
-        return tri, r["tfar"].astype(np.float64), r["u"].astype(np.float64), r["v"].astype(np.float64)
+        tri = r["primID"].astype(np.intp)
+        miss = r["geomID"] < 0
+        np.copyto(tri, -1, where=miss)
+        return tri, miss, r["tfar"]
 
-    def occluded(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray | None) -> np.ndarray:
-        """Whether anything lies along each ray before ``tmax`` (infinity when None) ``[N]`` bool."""
-        n = o.shape[0]
+    def occluded(self, o32: np.ndarray, d32: np.ndarray, tmax: np.ndarray | None) -> np.ndarray:
+        """Whether anything lies along each ``[N, 3]`` float32 ray before ``tmax`` (infinity when None) ``[N]`` bool."""
+        n = o32.shape[0]
         if self.embree is None or n == 0:
             return np.zeros(n, bool)
-        kw = {} if tmax is None else {"dists": np.ascontiguousarray(tmax, np.float32)}
-        o32, d32 = np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32)
-        self._count("occluded", o32, d32, kw.get("dists"))
-        hit = self.embree.run(o32, d32, query="OCCLUDED", **kw)
+        self._count("occluded", o32, d32, tmax)
+        if tmax is None:
+            hit = self.embree.run(o32, d32, query="OCCLUDED")
+        else:
+            hit = self.embree.run(o32, d32, dists=tmax, query="OCCLUDED")
         return np.asarray(hit) != -1
 
     def _count(self, kind: str, o32: np.ndarray, d32: np.ndarray, tmax) -> None:
@@ -314,187 +543,343 @@ class _Tracer:
             if _ray_log is not None:
                 _ray_log.append((kind, o32, d32, tmax))
 
-    def origin(self, x: np.ndarray, normal: np.ndarray | None, d: np.ndarray) -> np.ndarray:
-        """Ray origins: ``x`` moved along ``normal`` to the side of ``d`` (unchanged without a normal)."""
-        if normal is None:
-            return x
-        side = np.where(np.einsum("ij,ij->i", normal, d) >= 0.0, self.offset, -self.offset)
-        return x + normal * side[:, None]
-
     # -- MIS weights -----------------------------------------------------------------------
 
-    def light_weight(self, pdf_light: np.ndarray, pdf_bsdf: np.ndarray) -> np.ndarray:
+    def _light_value(self, f_cos: np.ndarray, le: np.ndarray, pdf_light: np.ndarray, pdf_bsdf: np.ndarray) -> np.ndarray:
+        """``f cos L / pdf_light`` times the light sample's MIS weight ``[3, K]`` (``pdf_light > 0``)."""
         if self.strategy is Strategy.LIGHT:
-            return np.ones_like(pdf_light)
-        return smp.power_heuristic(pdf_light, pdf_bsdf)
+            s = 1.0 / pdf_light
+        else:  # power heuristic: w / pdf_light = pdf_light / (pdf_light^2 + pdf_bsdf^2)
+            s = pdf_bsdf * pdf_bsdf
+            s /= pdf_light
+            s += pdf_light
+            np.reciprocal(s, out=s)
+        v = f_cos * le
+        v *= s
+        return v
 
-    def hit_weight(self, pdf_bsdf: np.ndarray | None, pdf_light: np.ndarray) -> np.ndarray:
-        """Weight of light reached by a BSDF-sampled ray (``pdf_bsdf`` None: a primary ray, weight 1)."""
-        if pdf_bsdf is None or self.strategy is Strategy.BSDF:
-            return np.ones_like(pdf_light)
-        if self.strategy is Strategy.LIGHT:
-            return np.zeros_like(pdf_light)
-        return smp.power_heuristic(pdf_bsdf, pdf_light)
+    def _hit_weight(self, pdf_bsdf: np.ndarray, pdf_light: np.ndarray) -> np.ndarray:
+        """MIS weight of light reached by a BSDF-sampled ray (``pdf_bsdf > 0``), strategy MIS."""
+        r = pdf_light / pdf_bsdf
+        r *= r
+        r += 1.0
+        return np.reciprocal(r, out=r)
 
-    # -- next-event estimation ---------------------------------------------------------------
+    # -- lights ------------------------------------------------------------------------------
 
-    def direct(self, keys: np.ndarray, vertex: int, x: np.ndarray, normal, bsdf) -> list:
-        """Light-sampled direct light at vertices ``x [M, 3]``: a list of ``(rows, wi, value)``.
+    def _env_uv(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lat-long ``(u, v)`` in [0, 1] of unit world directions ``[3, K]`` (the conventions' mapping)."""
+        c, s = self.env_rotation
+        x, z = d[0], d[2]
+        if s != 0.0 or c != 1.0:  # R_y(-rotation) d
+            x, z = c * x - s * z, s * x + c * z
+        u = np.arctan2(x, -z)
+        u *= _F32(0.5 / np.pi)
+        u += 0.5
+        v = np.arccos(np.clip(d[1], -1.0, 1.0))
+        v *= _F32(1.0 / np.pi)
+        return u, v
 
-        ``value [K, 3]`` is ``f cos L / pdf_light`` times its MIS weight, unoccluded, for the
-        vertex rows ``rows [K]`` sampled towards ``wi [K, 3]``.
-        """
-        out = []
-        if self.strategy is Strategy.BSDF or x.shape[0] == 0:
-            return out
-        m = x.shape[0]
-        if self.emitters is not None:
-            u = _uniforms(keys, vertex, _SLOT_EMITTER, 3)
-            p, nl, tri, pdf_area = self.emitters.sample(u)
-            wi = p - x
-            dist = np.linalg.norm(wi, axis=1)
-            wi = wi / np.where(dist > 0.0, dist, 1.0)[:, None]
-            cos_l = np.abs(np.einsum("ij,ij->i", nl, wi))
-            ok = (pdf_area > 0.0) & (cos_l > 1e-12) & (dist > 2.0 * self.offset)
-            rows = np.nonzero(ok)[0]
-            self._add_direct(out, rows, x, normal, bsdf, wi[rows], pdf_area[rows] * dist[rows] ** 2 / cos_l[rows],
-                             self.emission[tri[rows]], target=p[rows])
+    def _env_texel(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        h, w = self.env_size
+        i = np.minimum((u * w).astype(np.intp), w - 1)
+        j = np.minimum((v * h).astype(np.intp), h - 1)
+        j *= w
+        j += i
+        return j
+
+    def _env_radiance(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Bilinear radiance ``[3, K]`` of the map at lat-long ``(u, v)`` (as :meth:`EnvironmentLight.radiance`)."""
+        h, w = self.env_size
+        x = np.clip(u, 0.0, 1.0) * w + 0.5  # texel coordinates in the padded map
+        y = np.clip(v, 0.0, 1.0) * h + 0.5
+        x0, y0 = np.floor(x), np.floor(y)
+        x -= x0
+        y -= y0
+        k = y0.astype(np.intp)
+        k *= w + 2
+        k += x0.astype(np.intp)
+        img = self.env_image
+        a, b = _gather(img, k), _gather(img, k + 1)
+        k += w + 2
+        c, d = _gather(img, k), _gather(img, k + 1)
+        b -= a
+        b *= x
+        a += b  # top row
+        d -= c
+        d *= x
+        c += d  # bottom row
+        c -= a
+        c *= y
+        a += c
+        return a
+
+    def escaped(self, d: np.ndarray, pdf_bsdf: np.ndarray | None) -> np.ndarray | None:
+        """Radiance ``[3, K]`` of the environment and sun along escaping rays ``[3, K]``, MIS-weighted (None: nothing)."""
+        weighted = pdf_bsdf is not None and self.strategy is not Strategy.BSDF
+        if weighted and self.strategy is Strategy.LIGHT:
+            return None
+        le = None
         if self.env is not None:
-            u = _uniforms(keys, vertex, _SLOT_ENV, 2)
-            wi, pdf = self.env.sample(u)
-            rows = np.nonzero(pdf > 0.0)[0]
-            self._add_direct(out, rows, x, normal, bsdf, wi[rows], pdf[rows], self.env.radiance(wi[rows]))
+            u, v = self._env_uv(d)
+            le = self._env_radiance(u, v)
+            if weighted:
+                le *= self._hit_weight(pdf_bsdf, self.env_pdf[self._env_texel(u, v)])
         if self.sun is not None:
-            u = _uniforms(keys, vertex, _SLOT_SUN, 2)
-            wi, pdf = self.sun.sample(u)
-            rows = np.arange(m)
-            self._add_direct(out, rows, x, normal, bsdf, wi, pdf, np.broadcast_to(self.sun_radiance, (m, 3)))
-        return out
+            sd = self.sun_direction
+            inside = np.flatnonzero(sd[0] * d[0] + sd[1] * d[1] + sd[2] * d[2] >= self.sun_cos_half)
+            if inside.size:
+                if le is None:
+                    le = np.zeros(d.shape, _F32)
+                w = self._hit_weight(pdf_bsdf[inside], np.full(inside.size, self.sun_pdf)) if weighted else 1.0
+                le[:, inside] += self.sun_radiance.astype(_F32)[:, None] * w
+        return le
 
-    def _add_direct(self, out, rows, x, normal, bsdf, wi, pdf_light, le, target=None):
-        if rows.size == 0:
-            return
-        f_cos, pdf_bsdf = bsdf.eval(rows, wi)
-        contrib = f_cos * le * (self.light_weight(pdf_light, pdf_bsdf) / pdf_light)[:, None]
-        keep = np.nonzero(np.any(contrib > 0.0, axis=1))[0]
-        if keep.size == 0:
-            return
-        rows, wi, contrib = rows[keep], wi[keep], contrib[keep]
-        o = self.origin(x[rows], None if normal is None else normal[rows], wi)
-        if target is None:
-            blocked = self.occluded(o, wi, None)
-        else:
-            seg = target[keep] - o
-            length = np.linalg.norm(seg, axis=1)
-            blocked = self.occluded(o, seg / length[:, None], np.maximum(length - self.offset, 0.0))
-        vis = ~blocked
-        out.append((rows[vis], wi[vis], contrib[vis]))
+    def direct(self, keys: np.ndarray, vertex: int, x: np.ndarray, origin: np.ndarray, bsdf) -> list:
+        """Light-sampled direct light at vertices ``x [3, M]``: a list of ``(rows, wi, value, visible)``.
+
+        One sample of each light type; ``value [3, K]`` is ``f cos L / pdf_light`` times its
+        MIS weight for the vertex rows ``rows [K]`` sampled towards ``wi [3, K]`` (only rows
+        with some value), ``visible [K]`` whether the shadow ray from ``origin [3, M]``
+        reached the light. The shadow rays of all light types go to Embree in one query.
+        """
+        if self.strategy is Strategy.BSDF or x.shape[1] == 0:
+            return []
+        m = x.shape[1]
+        out = []  # (rows, wi, value, shadow-ray target or None)
+        if self.emitters is not None:
+            u = _unit64(_hash(keys, vertex, _SLOT_EMITTER))
+            if self.emitter_pick is not None:
+                k, _ = self.emitter_pick.sample(u)
+            else:  # k = #{j : cdf[j] <= u}, zero-width bins never picked (as searchsorted(cdf, u, "right"))
+                k = np.zeros(m, np.intp)
+                for c in self.emitter_cdf:
+                    k += u >= c
+            su, b1 = _pair32(_hash(keys, vertex, _SLOT_EMITTER + 1))
+            np.sqrt(su, out=su)
+            b1 *= su
+            su -= b1  # b2
+            em = _gather(self.emitter_geometry, k)
+            p = em[3:6] * b1
+            p += em[6:9] * su
+            p += em[0:3]
+            wi = p - x
+            dist2 = _dot(wi, wi)
+            dist = np.sqrt(dist2)
+            wi /= dist
+            cos_l = np.abs(_dot(em[9:12], wi))
+            # cos_l below 1e-6 is float32 noise (e.g. vertices coplanar with the light: exactly 0)
+            ok = (cos_l > 1e-6) & (dist > 2.0 * self.offset)
+            cos = bsdf.cos(wi)
+            if cos is not None:
+                ok &= cos > 0.0
+            rows = np.flatnonzero(ok)
+            if rows.size:
+                em = _gather(self.emitter_shading, k[rows])  # radiance, area pdf
+                pdf = em[3] * dist2[rows]
+                pdf /= cos_l[rows]
+                wi = _gather(wi, rows)
+                self._push(out, rows, wi, bsdf, cos, pdf, em[:3], _gather(p, rows))
+        if self.env is not None:
+            tex, r = self.env_pick.sample(_unit64(_hash(keys, vertex, _SLOT_ENV)))
+            h, w = self.env_size
+            cos_t = self.env_texel_cos[tex] + r.astype(_F32) * self.env_texel_dcos[tex]
+            u = (_hash(keys, vertex, _SLOT_ENV + 1) >> _S40).astype(_F32)
+            u *= _F32(1.0 / (16777216.0 * w))
+            u += self.env_texel_u[tex]
+            sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
+            phi = u - 0.5
+            phi *= _F32(2.0 * np.pi)
+            wi = np.empty((3, m), _F32)
+            c, s = self.env_rotation
+            sx, sz = sin_t * np.sin(phi), sin_t * np.cos(phi)  # map frame: (sx, cos_t, -sz)
+            np.subtract(c * sx, s * sz, out=wi[0])  # R_y(rotation)
+            wi[1] = cos_t
+            np.add(-s * sx, -c * sz, out=wi[2])
+            cos = bsdf.cos(wi)
+            rows = np.flatnonzero(cos > 0.0) if cos is not None else np.arange(m)
+            if rows.size:
+                tex_r = tex[rows]
+                le = self._env_radiance(u[rows], np.arccos(np.clip(cos_t[rows], -1.0, 1.0)) * _F32(1.0 / np.pi))
+                self._push(out, rows, _gather(wi, rows), bsdf, cos, self.env_pdf[tex_r], le, None)
+        if self.sun is not None:
+            xs, phi = _pair32(_hash(keys, vertex, _SLOT_SUN))
+            xs *= _F32(self.sun.one_minus_cos_half_angle)
+            sin_t = np.sqrt(xs * (2.0 - xs))
+            phi *= _F32(2.0 * np.pi)
+            f = self.sun_frame
+            wi = f[:, 0:1] * (sin_t * np.cos(phi))
+            wi += f[:, 1:2] * (sin_t * np.sin(phi))
+            wi += f[:, 2:3] * (1.0 - xs)
+            cos = bsdf.cos(wi)
+            rows = np.flatnonzero(cos > 0.0) if cos is not None else np.arange(m)
+            if rows.size:
+                le = np.broadcast_to(self.sun_radiance.astype(_F32)[:, None], (3, rows.size))
+                self._push(out, rows, _gather(wi, rows), bsdf, cos, np.full(rows.size, self.sun_pdf), le, None)
+        if not out:
+            return []
+        # Shadow rays: every light type in one Embree query.
+        origins, dirs, tmax = [], [], []
+        finite = any(target is not None for *_, target in out)
+        for rows, wi, _value, target in out:
+            o = _gather(origin, rows)
+            origins.append(o)
+            if target is None:
+                dirs.append(wi)
+                if finite:
+                    tmax.append(np.full(rows.size, 1e37, _F32))
+            else:
+                seg = target - o
+                length = np.sqrt(_dot(seg, seg))
+                seg /= length
+                dirs.append(seg)
+                length -= self.offset
+                tmax.append(np.maximum(length, 0.0))
+        blocked = self.occluded(_aos(origins), _aos(dirs), np.concatenate(tmax) if finite else None)
+        result, s = [], 0
+        for rows, wi, value, _target in out:
+            e = s + rows.size
+            result.append((rows, wi, value, ~blocked[s:e]))
+            s = e
+        return result
+
+    def _push(self, out, rows, wi, bsdf, cos, pdf_light, le, target) -> None:
+        """Append a light sample's ``(rows, wi, value, target)`` for the rows with some value."""
+        f_cos, pdf_bsdf = bsdf.value(rows, wi, None if cos is None else cos[rows])
+        value = self._light_value(f_cos, le, pdf_light, pdf_bsdf)
+        keep = value.max(axis=0) > 0.0
+        if not keep.all():
+            keep = np.flatnonzero(keep)
+            if keep.size == 0:
+                return
+            rows, wi, value = rows[keep], _gather(wi, keep), _gather(value, keep)
+            target = None if target is None else _gather(target, keep)
+        out.append((rows, wi, value, target))
 
     # -- the path loop ------------------------------------------------------------------------
 
-    def escaped(self, d: np.ndarray, pdf_bsdf: np.ndarray | None) -> np.ndarray:
-        """Radiance ``[N, 3]`` of the environment and sun along escaping rays, MIS-weighted."""
-        le = np.zeros((d.shape[0], 3))
-        if self.env is not None:
-            le += self.env.radiance(d) * self.hit_weight(pdf_bsdf, self.env.pdf(d))[:, None]
-        if self.sun is not None:
-            pdf_sun = self.sun.pdf(d)  # 1 / solid angle inside the cone, else 0
-            inside = pdf_sun > 0.0
-            if np.any(inside):
-                w = self.hit_weight(None if pdf_bsdf is None else pdf_bsdf[inside], pdf_sun[inside])
-                le[inside] += self.sun_radiance * w[:, None]
-        return le
+    def _hit_emitters(self, radiance, rows, lit, beta, tri, mat, t, d, pdf_prev) -> None:
+        """Emission seen by the rays ``lit`` (rows into the current state) that hit emissive triangles."""
+        weighted = pdf_prev is not None and self.strategy is not Strategy.BSDF
+        if weighted and self.strategy is Strategy.LIGHT:
+            return
+        le = _gather(self.material_emission, mat[lit])
+        le *= _gather(beta, lit)
+        if weighted:
+            tl = tri[lit]
+            cos_l = np.abs(_dot(_gather(self.normals, tl), _gather(d, lit)))
+            tt = t[lit]
+            pdf_l = self.triangle_pdf_area[tl] * (tt * tt)
+            pdf_l /= np.maximum(cos_l, 1e-30)
+            le *= self._hit_weight(pdf_prev[lit], pdf_l)
+        _add(radiance, rows[lit], le)
 
     def incident(self, keys: np.ndarray, o: np.ndarray, d: np.ndarray, pdf_bsdf: np.ndarray | None, segment: int) -> np.ndarray:
-        """Radiance ``[N, 3]`` arriving at ``o`` from direction ``-d``, estimated by one path each.
+        """Radiance ``[3, N]`` (float64) arriving at ``o [3, N]`` from direction ``-d [3, N]``, one path each.
 
         ``segment`` is the index (from 1) of the rays ``(o, d)`` in their paths; ``pdf_bsdf``
         the solid-angle pdf they were sampled with (None for primary rays, which see
         light at full weight).
         """
-        n = o.shape[0]
-        radiance = np.zeros((n, 3))
-        # Path state, compacted to the live paths: rows (into radiance), throughput, keys.
+        n = keys.shape[0]
+        radiance = np.zeros((3, n))
+        # Path state, compacted to the live paths: rows (into radiance), throughput, keys, rays.
         rows = np.arange(n)
-        beta = np.ones((n, 3))
+        beta = np.ones((3, n), _F32)
         pdf_prev = pdf_bsdf
         at_infinity = self.env is not None or self.sun is not None
+        emitters = self.emitters is not None
         while rows.size:
-            tri, t, b1, b2 = self.intersect(o, d)
-            miss = tri < 0
-            if at_infinity and np.any(miss):
-                le = self.escaped(d[miss], None if pdf_prev is None else pdf_prev[miss])
-                radiance[rows[miss]] += beta[miss] * le
-            hit = np.nonzero(~miss)[0]
-            if hit.size == 0:
+            tri, miss, t = self.intersect(o, d)
+            if at_infinity:
+                gone = np.flatnonzero(miss)
+                if gone.size:
+                    le = self.escaped(_gather(d, gone), None if pdf_prev is None else pdf_prev[gone])
+                    if le is not None:
+                        le *= _gather(beta, gone)
+                        _add(radiance, rows[gone], le)
+            if self.embree is None:
                 break
-            if hit.size < rows.size:
-                rows, beta, keys, d = rows[hit], beta[hit], keys[hit], d[hit]
-                tri, t, b1, b2 = tri[hit], t[hit], b1[hit], b2[hit]
-                pdf_prev = None if pdf_prev is None else pdf_prev[hit]
-            if self.emitters is not None:
-                le = self.emission[tri]
-                lit = np.nonzero(np.any(le > 0.0, axis=1))[0]
+            mat = self.triangle_material[tri]
+            if emitters:
+                lit = np.flatnonzero(self.material_emits[mat])
                 if lit.size:
-                    if pdf_prev is None or self.strategy is not Strategy.MIS:
-                        w = self.hit_weight(pdf_prev, np.zeros(lit.size))
-                    else:
-                        cos_l = np.abs(np.einsum("ij,ij->i", self.normal[tri[lit]], d[lit]))
-                        pdf_l = self.emitters.pdf_area(tri[lit]) * t[lit] ** 2 / np.maximum(cos_l, 1e-300)
-                        w = self.hit_weight(pdf_prev[lit], pdf_l)
-                    radiance[rows[lit]] += beta[lit] * le[lit] * w[:, None]
+                    self._hit_emitters(radiance, rows, lit, beta, tri, mat, t, d, pdf_prev)
             if segment + 1 > self.max_depth:
                 break
-            # A Lambertian vertex, its normal turned towards the arriving ray.
-            albedo = self.albedo[tri]
-            live = np.nonzero(np.any(albedo > 0.0, axis=1))[0]
+            # Lambertian vertices at the hits that scatter.
+            live = np.flatnonzero(self.material_scatters[mat])
+            if live.size == 0:
+                break
             if live.size < rows.size:
-                rows, beta, keys, d, albedo = rows[live], beta[live], keys[live], d[live], albedo[live]
-                tri, b1, b2 = tri[live], b1[live], b2[live]
-            x = self.v0[tri] + b1[:, None] * self.e1[tri] + b2[:, None] * self.e2[tri]
-            ng = self.normal[tri]
-            ng *= np.where(np.einsum("ij,ij->i", ng, d) > 0.0, -1.0, 1.0)[:, None]
-            bsdf = _Lambert(ng, albedo)
-            for r, _wi, value in self.direct(keys, segment, x, ng, bsdf):
-                radiance[rows[r]] += beta[r] * value
+                rows, keys, tri, mat, t = rows[live], keys[live], tri[live], mat[live], t[live]
+                beta, o, d = _gather(beta, live), _gather(o, live), _gather(d, live)
+            x = d * t
+            x += o
+            ng = _gather(self.normals, tri)
+            flip = np.copysign(_F32(1.0), _dot(ng, d))  # turned towards the arriving ray
+            np.negative(flip, out=flip)
+            ng *= flip
+            weight = _gather(self.material_albedo, mat)
+            weight *= beta  # throughput times albedo
+            origin = ng * _F32(self.offset)
+            origin += x  # every ray leaving a Lambertian vertex leaves on the normal's side
+            bsdf = _Lambert(ng, weight)
+            for r, _wi, value, visible in self.direct(keys, segment, x, origin, bsdf):
+                value *= visible
+                _add(radiance, rows[r], value)
             if segment >= self.rr_depth:
-                q = np.minimum(1.0, beta.max(axis=1))
-                survive = np.nonzero(_uniforms(keys, segment, _SLOT_RR, 1)[:, 0] < q)[0]
-                rows, keys, x, ng, albedo = rows[survive], keys[survive], x[survive], ng[survive], albedo[survive]
-                beta = beta[survive] / q[survive][:, None]
-                bsdf = _Lambert(ng, albedo)
-            wi, weight, pdf = bsdf.sample(_uniforms(keys, segment, _SLOT_BSDF, 2))
-            beta = beta * weight
-            o, d, pdf_prev = self.origin(x, ng, wi), wi, pdf
+                q = beta.max(axis=0)
+                np.minimum(q, 1.0, out=q)
+                survive = np.flatnonzero(_unit64(_hash(keys, segment, _SLOT_RR)) < q)
+                if survive.size < rows.size:
+                    rows, keys, q = rows[survive], keys[survive], q[survive]
+                    ng, weight, origin = _gather(ng, survive), _gather(weight, survive), _gather(origin, survive)
+                weight /= q
+            d, pdf_prev = _cosine_directions(ng, _hash(keys, segment, _SLOT_BSDF))
+            beta, o = weight, origin
             segment += 1
         return radiance
 
-    def vertex_zero(self, keys: np.ndarray, x: np.ndarray, normal, bsdf, project: Callable | None = None) -> np.ndarray:
+    def vertex_zero(self, keys: np.ndarray, x: np.ndarray, bsdf, project: Callable | None = None) -> np.ndarray:
         """One-sample estimates at query vertices ``x [M, 3]`` of ``integral f cos L dw``.
 
-        Without ``project`` the result is ``[M, 3]``; with it, ``project(wi [K, 3],
-        value [K, 3]) -> [K, C]`` maps each light-carrying direction to what is
-        accumulated (e.g. its SH projection), and the result is ``[M, C]``.
+        ``bsdf.normal [3, M]`` (None at free points) offsets the rays' origins. Without
+        ``project`` the result is ``[M, 3]``; with it, ``project(wi [K, 3], value [K, 3]) ->
+        [K, C]`` maps each light-carrying direction to what is accumulated (e.g. its SH
+        projection), and the result is ``[M, C]``.
         """
         m = x.shape[0]
-        proj = project if project is not None else (lambda wi, v: v)
-        out = None
+        x3 = _soa(x)
+        n3 = bsdf.normal
+        out = np.zeros((3, m)) if project is None else None  # [3, M] without a projection, else [M, C]
 
         def add(rows, wi, value):
             nonlocal out
-            p = proj(wi, value)
+            if project is None:
+                _add(out, rows, value)
+                return
+            p = project(wi.T.astype(np.float64), value.T.astype(np.float64))
             if out is None:
                 out = np.zeros((m, p.shape[1]))
             out[rows] += p  # rows are distinct within one strategy
 
-        for rows, wi, value in self.direct(keys, 0, x, normal, bsdf):
-            add(rows, wi, value)
-        wi, weight, pdf = bsdf.sample(_uniforms(keys, 0, _SLOT_BSDF, 2))
-        rows = np.nonzero(np.any(weight > 0.0, axis=1))[0]
-        o = self.origin(x[rows], None if normal is None else normal[rows], wi[rows])
-        lin = self.incident(keys[rows], o, wi[rows], pdf[rows], 1)
-        add(rows, wi[rows], weight[rows] * lin)
-        return out
+        if self.strategy is not Strategy.BSDF:
+            o_light = x3 if n3 is None else x3 + n3 * _F32(self.offset)  # light samples have n.wi > 0
+            for rows, wi, value, visible in self.direct(keys, 0, x3, o_light, bsdf):
+                vis = np.flatnonzero(visible)
+                add(rows[vis], _gather(wi, vis), _gather(value, vis))
+        wi, weight, pdf = bsdf.sample(keys, 0)
+        rows = np.flatnonzero(weight.max(axis=0) > 0.0)
+        wi = _gather(wi, rows)
+        o = _gather(x3, rows)
+        if n3 is not None:  # to the side of the normal the ray leaves on
+            off = _gather(n3, rows)
+            off *= np.where(_dot(off, wi) >= 0.0, _F32(self.offset), _F32(-self.offset))
+            o += off
+        lin = self.incident(keys[rows], o, wi, pdf[rows], 1)
+        add(rows, wi, _gather(weight, rows) * lin)
+        return out.T if project is None else out
 
 
 # --------------------------------------------------------------------------------------
@@ -526,7 +911,8 @@ def _estimate(point_count: int, spp: int, width: int, sample_fn, *, seed: int, t
         lo, hi = c * chunk_size, min(total, (c + 1) * chunk_size)
         ids = np.arange(lo, hi, dtype=np.int64)
         points = ids // spp
-        values = np.asarray(sample_fn(points, _path_keys(seed, ids)), dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # guarded cases (dist = 0, ...)
+            values = np.asarray(sample_fn(points, _path_keys(seed, ids)), dtype=np.float64)
         starts = np.concatenate([[0], np.nonzero(np.diff(points))[0] + 1])
         n = np.diff(np.concatenate([starts, [ids.size]])).astype(np.float64)
         mu = np.add.reduceat(values, starts, axis=0) / n[:, None]
@@ -607,7 +993,7 @@ def radiance(scene: Scene | PreparedScene, origins, dirs, *, spp: int, seed: int
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
 
     def sample(points, keys):
-        return tracer.incident(keys, o[points], d[points], None, 1)
+        return tracer.incident(keys, _soa(o[points]), _soa(d[points]), None, 1).T
 
     mean, err = _estimate(o.shape[0], spp, 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
                           progress=progress, desc="radiance")
@@ -630,8 +1016,9 @@ def irradiance(scene: Scene | PreparedScene, points, normals, *, spp: int, seed:
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
 
     def sample(pts, keys):
-        nn = n[pts]
-        return tracer.vertex_zero(keys, x[pts], nn, _Lambert(nn, np.full((pts.size, 3), np.pi)))
+        # albedo 1 and a factor pi afterwards (in float64): f cos = n.w / pi, so E = pi * estimate
+        bsdf = _Lambert(_soa(n[pts]), np.ones((3, pts.size), _F32))
+        return np.pi * tracer.vertex_zero(keys, x[pts], bsdf)
 
     mean, err = _estimate(x.shape[0], spp, 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
                           progress=progress, desc="irradiance")
@@ -676,7 +1063,7 @@ def glossy(scene: Scene | PreparedScene, points, normals, view_dirs, *, roughnes
         if front.size:
             p = pts[front]
             bsdf = _GGX(n[p], wo[p], alpha[p], f0a[p])
-            out[front] = tracer.vertex_zero(keys[front], x[p], n[p], bsdf)
+            out[front] = tracer.vertex_zero(keys[front], x[p], bsdf)
         return out
 
     mean, err = _estimate(x.shape[0], spp, 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
@@ -747,7 +1134,7 @@ def probe_sh(scene: Scene | PreparedScene, positions, *, order: int, spp: int, s
         return (sh_basis(wi, order)[:, :, None] * value[:, None, :]).reshape(wi.shape[0], coeffs * 3)
 
     def sample(pts, keys):
-        return tracer.vertex_zero(keys, x[pts], None, _Sphere(pts.size), project)
+        return tracer.vertex_zero(keys, x[pts], _Sphere(pts.size), project)
 
     mean, err = _estimate(x.shape[0], spp, coeffs * 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
                           progress=progress, desc="probe_sh")
@@ -767,7 +1154,7 @@ def render(scene: Scene | PreparedScene, camera: Camera, *, spp: int, seed: int 
 
     def sample(pixels, keys):
         o, d = camera.generate_rays(pixels, _uniforms(keys, 0, _SLOT_PIXEL, 2))
-        return tracer.incident(keys, o, d, None, 1)
+        return tracer.incident(keys, _soa(o), _soa(d), None, 1).T
 
     mean, err = _estimate(camera.pixel_count, spp, 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
                           progress=progress, desc="render")

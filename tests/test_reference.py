@@ -320,6 +320,40 @@ def test_render_furnace_and_determinism():
     assert not np.array_equal(d.mean, a.mean)
 
 
+def test_mixed_lights_are_deterministic_across_threads_and_chunks():
+    """Emitters, sky and sun together (every light sampler, the merged shadow query): a seed gives
+    bit-identical results on one or two threads, and equal to rounding for other chunk sizes."""
+    scene = reference.prepare(mixed_scene())
+    x = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.6], [0.99, 0.6, 0.0]])
+    n = np.array([[0, 1, 0], [0, 1, 0], [-1, 0, 0]], dtype=np.float64)
+    runs = [(1, 1000), (2, 1000), (2, 333)]
+    irr = [reference.irradiance(scene, x, n, spp=600, seed=3, threads=t, chunk_size=c) for t, c in runs]
+    sh = [reference.probe_sh(scene, x + 0.3 * n, order=2, spp=300, seed=3, threads=t, chunk_size=c) for t, c in runs]
+    for est in (irr, sh):
+        np.testing.assert_array_equal(est[0].mean, est[1].mean)
+        np.testing.assert_array_equal(est[0].stderr, est[1].stderr)
+        np.testing.assert_allclose(est[0].mean, est[2].mean, rtol=1e-12, atol=1e-15)
+        assert est[0].rays == est[1].rays == est[2].rays > 0
+
+
+@pytest.mark.parametrize("weights", [
+    [1.0], [1.0, 1.0, 1.0, 1.0], [0.0, 3.0, 0.0, 1.0], [1e-9, 1.0, 1e6, 0.0, 2.0],
+    list(np.random.default_rng(4).random(257) ** 6), [0.0] * 50 + [1.0],
+])
+def test_alias_table_reproduces_the_weights(weights):
+    """The sky's and long emitter lists' alias tables draw index k with probability w_k / sum(w), exactly."""
+    w = np.asarray(weights, dtype=np.float64)
+    table = reference._Alias(w)
+    assert np.all((table.prob >= 0.0) & (table.prob <= 1.0))
+    p = np.zeros(w.size)
+    np.add.at(p, np.arange(w.size), table.prob / w.size)
+    np.add.at(p, table.alias, (1.0 - table.prob) / w.size)
+    np.testing.assert_allclose(p, w / w.sum(), rtol=1e-12, atol=1e-15)
+    k, r = table.sample(np.random.default_rng(5).random(20000))
+    assert np.all(w[k] > 0.0)  # zero-weight items are never drawn
+    assert np.all((r >= 0.0) & (r < 1.0))
+
+
 def test_cornell_box_direct_plus_indirect():
     scene = builtin("cornell_box")
     if scene is None:
