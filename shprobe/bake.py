@@ -478,8 +478,10 @@ class _Baker:
         return offsets, states, fraction_d.numpy()
 
     #: Most rays one trace launch holds (about 108 bytes of buffers each): passes are launched
-    #: together up to this, so the device is not drained at the end of every pass.
-    MAX_LAUNCH_RAYS = {"cpu": 1 << 20, "cuda": 1 << 22}
+    #: together up to this, so the device is not drained at the end of every pass. On the CPU
+    #: 2**18 rays (a fraction of a second) already make the join negligible and keep the
+    #: progress bar moving; a GPU wants millions in flight.
+    MAX_LAUNCH_RAYS = {"cpu": 1 << 18, "cuda": 1 << 22}
 
     def _pass_group(self, first: int, rays_per_pass: int) -> int:
         """How many passes from ``first`` one launch traces: all that fit :attr:`MAX_LAUNCH_RAYS`,

@@ -35,6 +35,7 @@ import enum
 import json
 import os
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -109,8 +110,8 @@ def read_npz(path, *, expect_format: str, expect_version: int) -> tuple[dict[str
     try:
         with np.load(p, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise VolumeFormatError(p, f"not a readable .npz file (truncated or foreign: {exc})") from None
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as exc:
+        raise VolumeFormatError(p, f"not a readable .npz file (truncated, corrupt or foreign: {exc})") from None
     odd = [k for k, v in arrays.items() if not isinstance(v, np.ndarray)]
     if odd:
         raise VolumeFormatError(p, f"not a readable .npz file (member {odd[0]!r} is not a numpy array)")

@@ -298,6 +298,16 @@ def test_resume_after_stop_is_bitwise_identical(cornell, tmp_path):
     assert not ck.exists()  # removed once complete
 
 
+def test_progress_is_reported_after_every_launch(cornell):
+    grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
+    seen = []
+    bake(cornell, grid, rays_per_probe=256, rays_per_pass=32, bounces=1, passes_per_launch=2, progress=seen.append)
+    done = [p.probes_done for p in seen]
+    assert len(seen) >= 8 // 2 and done == sorted(done)  # 8 passes, two per launch
+    assert 0 < done[0] < grid.probe_count and done[-1] == grid.probe_count
+    assert seen[-1].rays_traced == grid.probe_count * 256
+
+
 def test_resume_after_exception_in_progress_callback(cornell, tmp_path):
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
     opts = dict(rays_per_probe=128, rays_per_pass=32, bounces=2, order=1, seed=9)
@@ -506,3 +516,4 @@ def test_dilation_matches_a_loop_reference(rng):
     out = dilate(grid, filled, {"v": values})
     assert out.all()
     np.testing.assert_allclose(values, expected, rtol=1e-5, atol=1e-6)
+

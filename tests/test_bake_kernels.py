@@ -191,6 +191,36 @@ def test_probe_ray_directions_are_rotated_fibonacci_sets():
     np.testing.assert_array_equal(both[6].numpy()[3 * probes * rays:], outs[6].numpy())  # pass 1's light samples
 
 
+def test_stored_hit_distances_are_the_projected_embree_distances():
+    """A bake's visibility moments are the order-1 SH projections of the first-hit distance
+    (clamped to ``visibility_max_distance``) and its square along the bake's own ray directions,
+    averaged over passes: recomputed here with embreex hits and float64 numpy."""
+    from shprobe import ProbeGrid, scenes
+    from shprobe.bake import bake
+    from shprobe.reference import prepare
+    from shprobe.volume import ProbeState
+
+    scene = scenes.load("cornell_box")
+    grid = ProbeGrid.fit(scene, resolution=(3, 3, 3))
+    seed, rays, passes = 5, 64, 4
+    vol = bake(scene, grid, rays_per_probe=rays * passes, rays_per_pass=rays, bounces=0, order=1, seed=seed)
+    es = prepare(scene).embree
+    picks = np.nonzero(vol.state == ProbeState.VALID)[0][:8]
+    assert picks.size >= 6
+    for p in picks:
+        expected = np.zeros((4, 2))
+        for k in range(passes):
+            d = probe_ray_directions(seed, int(p), k, rays)
+            o = np.repeat(vol.positions()[p][None].astype(np.float32), rays, axis=0)
+            r = es.run(o, d.astype(np.float32), output=1)
+            t = np.where(np.asarray(r["geomID"]) < 0, np.inf, np.asarray(r["tfar"], dtype=np.float64))
+            t = np.minimum(t, vol.visibility_max_distance)
+            y = sh.eval_basis_f64(d, 1)
+            expected += 4 * np.pi / rays * np.stack([y.T @ t, y.T @ (t * t)], axis=1) / passes
+        # float32 hit distances and sums: a few ulps of the largest moment
+        np.testing.assert_allclose(vol.visibility[p], expected, rtol=0, atol=2e-5 * np.abs(expected).max())
+
+
 # -- accumulation --------------------------------------------------------------------------
 
 

@@ -151,6 +151,21 @@ def test_zip_with_garbage_member(tmp_path):
     _expect_error(p, "not a readable .npz")
 
 
+def test_corrupt_compressed_member(saved, tmp_path):
+    """A damaged deflate stream (zlib's "invalid block type") is a format error, not a zlib traceback."""
+    import struct
+
+    data = bytearray(saved.read_bytes())
+    with zipfile.ZipFile(saved) as z:
+        info = next(i for i in z.infolist() if i.compress_type == zipfile.ZIP_DEFLATED)
+    name_len, extra_len = struct.unpack("<HH", data[info.header_offset + 26:info.header_offset + 30])
+    start = info.header_offset + 30 + name_len + extra_len
+    data[start] = 0xFF  # first deflate block header: BTYPE 3, which is reserved
+    p = tmp_path / "corrupt.npz"
+    p.write_bytes(bytes(data))
+    _expect_error(p, "corrupt")
+
+
 def test_npz_without_metadata(saved, tmp_path):
     _expect_error(_rewrite(saved, tmp_path / "nometa.npz", drop=("metadata",)), "no 'metadata'")
 
