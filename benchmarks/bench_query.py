@@ -76,7 +76,9 @@ def numpy_reference(vol, points, normals, view, options, chunk: int = 50_000):
                              **options)
 
 
-def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_too: bool) -> list[dict]:
+def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_too: bool, *,
+          out_rows: bool = False) -> list[dict]:
+    """Rows of the table; ``out_rows`` adds the Warp rows again with a reused ``out=`` array."""
     dev = resolve_device(device_name)
     rng = np.random.default_rng(0)
     vol = make_volume(rng)
@@ -91,6 +93,7 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
     v_w = wp.array(view.astype(np.float32), dtype=wp.vec3, device=dev)
     dv = query.upload(vol, dev)
     threads = [None] if dev.is_cuda else sorted({1, os.cpu_count() or 1})
+    out = wp.empty(count, dtype=wp.vec3, device=dev)
     rows = []
     m = min(numpy_count, count)
     for name, options in WEIGHTINGS.items():
@@ -103,6 +106,12 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
             t = median_time(lambda: query.irradiance(dv, p_w, n_w, view_dirs=vw, threads=th, **options), repeats)
             rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias}", threads=th or 0, count=count,
                              seconds=t, per_second=count / t))
+        for th in threads if out_rows else ():
+            vw = v_w if name == "ddgi" else None
+            t = median_time(lambda: query.irradiance(dv, p_w, n_w, view_dirs=vw, threads=th, out=out, **options),
+                            repeats)
+            rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias} out=", threads=th or 0,
+                             count=count, seconds=t, per_second=count / t))
     if shade_too:
         color = wp.array(np.full((count, 3), 0.7, np.float32), dtype=wp.vec3, device=dev)
         rough = wp.array(rng.uniform(size=count).astype(np.float32), dtype=wp.float32, device=dev)
@@ -116,12 +125,12 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
 
 def print_table(rows: list[dict]) -> None:
     base = {r["weights"]: r["per_second"] for r in rows if r["impl"].startswith("numpy")}
-    print(f"{'stage':<11} {'weights':<10} {'implementation':<16} {'threads':>7} {'count':>10} "
+    print(f"{'stage':<11} {'weights':<10} {'implementation':<17} {'threads':>7} {'count':>10} "
           f"{'median s':>10} {'points/s':>12} {'vs numpy':>9}")
     for r in rows:
         threads = "-" if r["threads"] == 0 else str(r["threads"])
         ratio = r["per_second"] / base[r["weights"]]
-        print(f"{r['stage']:<11} {r['weights']:<10} {r['impl']:<16} {threads:>7} {r['count']:>10} "
+        print(f"{r['stage']:<11} {r['weights']:<10} {r['impl']:<17} {threads:>7} {r['count']:>10} "
               f"{r['seconds']:>10.5f} {r['per_second']:>12.4g} {ratio:>8.1f}x")
 
 
@@ -133,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--numpy-points", type=int, default=200_000, help="points for the numpy reference (default 2e5)")
     p.add_argument("--repeats", type=int, default=7, help="timed repeats after the warm-up (default 7)")
     p.add_argument("--no-shade", action="store_true", help="skip the shading rows")
+    p.add_argument("--no-out-rows", action="store_true", help="skip the rows with a reused out= array")
     p.add_argument("--quick", action="store_true", help="small sizes and 3 repeats (a smoke run)")
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the results as JSON")
     args = p.parse_args(argv)
@@ -141,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
         count = args.points or (64_000_000 if dev.is_cuda else 4_000_000)
         if args.quick:
             count, args.numpy_points, args.repeats = 100_000, 20_000, 3
-        rows = bench(args.device, count, args.numpy_points, args.repeats, not args.no_shade)
+        rows = bench(args.device, count, args.numpy_points, args.repeats, not args.no_shade,
+                     out_rows=not args.no_out_rows)
     except ShprobeError as exc:
         print(f"bench_query: error: {exc}", file=sys.stderr)
         return 2

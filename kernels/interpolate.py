@@ -31,6 +31,24 @@ al., "Dynamic Diffuse Global Illumination with Ray-Traced Irradiance Fields", JC
 
 Directions are looked up in the volume's frame: a world normal ``n`` is turned into it
 (``R^T n``) rather than rotating every probe's coefficients.
+
+The eight corners are handled as the lanes of ``vec8f`` values (one helper per weight,
+shared by every variant), which the CPU compiler turns into 8-wide SIMD. The query kernel
+(:func:`irradiance_kernel`) is specialised on the three weight switches and reads two
+per-volume tables instead of the per-probe arrays, built once per uploaded volume
+(:meth:`shprobe.query.DeviceVolume.cells` and :meth:`~shprobe.query.DeviceVolume.irradiance_coefficients`):
+
+* ``cells`` (:data:`CELL_FIELDS` ``vec8f`` per lattice cell, :func:`cell_index`): the eight
+  corner probes' positions, validity multipliers and distance moments, corner-major, so a
+  point loads its cell with twelve contiguous vector loads and no gather;
+* ``coeffs`` (:func:`irradiance_vector_type`): each probe's coefficients already
+  multiplied by the cosine-lobe factors ``A_l``, flattened (``k * 3 + channel``) and
+  padded to a multiple of 8, so the eight corners blend as whole vectors and the basis
+  is applied once to the blend.
+
+With every extra weight off it skips the normalisation (trilinear weights sum to 1 up to
+rounding). :func:`corner_weights` / :func:`corner_weights_local` (run-time switches, per-probe
+arrays) remain for the shading and render kernels; both give the same weights.
 """
 
 import functools
@@ -46,11 +64,15 @@ __all__ = [
     "vec8i",
     "vec8f",
     "TRILINEAR_FLOOR",
+    "CELL_FIELDS",
     "corner_weights",
     "corner_weights_local",
+    "corner_weights_func",
+    "cell_index",
     "lobe_vector",
     "blend_func",
     "blend2_func",
+    "irradiance_vector_type",
     "irradiance_kernel",
 ]
 
@@ -67,6 +89,12 @@ CRUSH_THRESHOLD = wp.constant(0.2)
 INV_CRUSH_SQUARED = wp.constant(25.0)  # 1 / CRUSH_THRESHOLD^2
 #: DDGI's floor of the Chebyshev visibility factor.
 VISIBILITY_FLOOR = wp.constant(0.05)
+
+#: ``vec8f`` rows per lattice cell in the ``cells`` table: corner x, y, z (volume frame,
+#: relative to the origin), validity multiplier (the probe's 0/1 validity, or 1 for all
+#: eight when none is valid), the four order-1 SH coefficients of the mean hit distance,
+#: then the four of the mean squared hit distance. Lane ``c`` is corner ``c``.
+CELL_FIELDS = 12
 
 
 @wp.struct
@@ -109,26 +137,9 @@ def _axis_cell(g: float, n: int):
 
 
 @wp.func
-def _distance_moments(vol: VolumeData, probe: int, d_local: wp.vec3) -> wp.vec2:
-    """Mean hit distance and mean squared hit distance of ``probe`` along unit ``d_local``."""
-    c = vol.visibility
-    y0 = 0.28209479177387814
-    k = 0.48860251190291992
-    return c[probe, 0] * y0 + c[probe, 1] * (k * d_local[1]) + c[probe, 2] * (k * d_local[2]) + c[probe, 3] * (k * d_local[0])
-
-
-@wp.func
-def corner_weights(vol: VolumeData, p: wp.vec3, n: wp.vec3, wo: wp.vec3):
-    """Indices and normalised weights ``(vec8i, vec8f)`` of the eight probes blended at ``p``.
-
-    ``n`` unit surface normal, ``wo`` unit direction to the viewer (or zero). World frame.
-    """
-    return corner_weights_local(vol, p, vol.to_local * n, wo)
-
-
-@wp.func
-def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
-    """:func:`corner_weights` with the normal already in the volume's frame (``nl = R^T n``)."""
+def _lattice(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
+    """``(pl, pb, bx, by, bz, idx, tri)``: the point and the biased point in the volume's frame,
+    the cell's corner, the eight probe indices and the trilinear weights."""
     # everything in the volume's frame: lengths and dot products are unchanged by the rotation
     pl = vol.to_local * (p - vol.origin)
     pb = pl + nl * vol.normal_bias
@@ -149,59 +160,201 @@ def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
     r11 = nx * (y1 + ny * z1)
     # corner c has offsets (c & 1, (c >> 1) & 1, (c >> 2) & 1)
     idx = vec8i(bx + r00, x1 + r00, bx + r10, x1 + r10, bx + r01, x1 + r01, bx + r11, x1 + r11)
-    any_valid = int(0)
-    if vol.use_validity != 0:
-        for c in range(8):
-            any_valid = any_valid | vol.probe_valid[idx[c]]
-    shaped = vol.use_backface != 0 or vol.use_visibility != 0
-    floor = float(0.0)
-    if shaped:
-        floor = TRILINEAR_FLOOR
-    # one uniform pass per enabled weight, each branch-free over the eight corners
     bx0 = 1.0 - ax
     by0 = 1.0 - ay
     bz0 = 1.0 - az
-    w = vec8f(bx0 * by0 * bz0, ax * by0 * bz0, bx0 * ay * bz0, ax * ay * bz0,
-              bx0 * by0 * az, ax * by0 * az, bx0 * ay * az, ax * ay * az)
-    if shaped:
-        for c in range(8):
-            w[c] = wp.max(w[c], floor)
-    if any_valid != 0:
-        for c in range(8):
-            w[c] = w[c] * float(vol.probe_valid[idx[c]])
-    if shaped:
-        shape = vec8f(1.0)
-        if vol.use_backface != 0:
-            # a probe at the point itself (closer than 1e-4 cells) has no direction: it faces the point
-            near = COINCIDENT_CELLS / wp.max(wp.max(vol.inv_spacing[0], vol.inv_spacing[1]), vol.inv_spacing[2])
-            for c in range(8):
-                to_probe = vol.probe_local[idx[c]] - pl
-                d2 = wp.dot(to_probe, to_probe)
-                cos_t = wp.where(d2 > near * near, wp.dot(to_probe, nl) / wp.sqrt(wp.max(d2, 1.0e-30)), 1.0)
-                wrap = 0.5 * (cos_t + 1.0)
-                shape[c] = wrap * wrap + 0.2
-        if vol.use_visibility != 0:
-            for c in range(8):
-                probe = idx[c]
-                to_point = pb - vol.probe_local[probe]
-                r = wp.sqrt(wp.dot(to_point, to_point))
-                m = _distance_moments(vol, probe, to_point * (1.0 / wp.max(r, 1.0e-20)))
-                mean = m[0]
-                variance = wp.abs(mean * mean - m[1])
-                v = r - mean
-                cheb = variance / wp.max(variance + v * v, 1.0e-30)
-                cheb = wp.where(r > mean and r > 0.0, cheb * cheb * cheb, 1.0)
-                shape[c] = shape[c] * wp.max(VISIBILITY_FLOOR, cheb)
-        for c in range(8):
-            sc = wp.max(shape[c], 1.0e-6)
-            sc = wp.where(sc < CRUSH_THRESHOLD, sc * sc * sc * INV_CRUSH_SQUARED, sc)
-            w[c] = w[c] * sc
+    tri = vec8f(bx0 * by0 * bz0, ax * by0 * bz0, bx0 * ay * bz0, ax * ay * bz0,
+                bx0 * by0 * az, ax * by0 * az, bx0 * ay * az, ax * ay * az)
+    return pl, pb, bx, by, bz, idx, tri
+
+
+@wp.func
+def cell_index(vol: VolumeData, bx: int, by: int, bz: int) -> int:
+    """Row of cell ``(bx, by, bz)`` (its lowest corner) in a ``cells`` table: ``CELL_FIELDS`` rows per cell."""
+    return (bx + wp.max(vol.resolution[0] - 1, 1) * (by + wp.max(vol.resolution[1] - 1, 1) * bz)) * CELL_FIELDS
+
+
+@wp.func
+def _coincident_squared(vol: VolumeData) -> float:
+    near = COINCIDENT_CELLS / wp.max(wp.max(vol.inv_spacing[0], vol.inv_spacing[1]), vol.inv_spacing[2])
+    return near * near
+
+
+# The lane helpers keep the scalar formulas' operation order (so every variant rounds alike)
+# and put the variable first in max(): fmax(x, c) with a constant c is one SIMD instruction.
+
+
+@wp.func
+def _backface_lanes(px: vec8f, py: vec8f, pz: vec8f, pl: wp.vec3, nl: wp.vec3, near2: float) -> vec8f:
+    """``((cos + 1) / 2)^2 + 0.2`` per corner, ``cos`` between ``n`` and the direction to the probe.
+
+    A probe at the point itself (closer than :data:`COINCIDENT_CELLS` cells) has no direction: it faces the point.
+    """
+    tx = px - vec8f(pl[0])
+    ty = py - vec8f(pl[1])
+    tz = pz - vec8f(pl[2])
+    d2 = wp.cw_mul(tx, tx) + wp.cw_mul(ty, ty) + wp.cw_mul(tz, tz)
+    s = wp.max(d2, vec8f(1.0e-30))
+    for c in range(8):
+        s[c] = wp.sqrt(s[c])
+    cos_t = wp.cw_div(tx * nl[0] + ty * nl[1] + tz * nl[2], s)
+    for c in range(8):
+        cos_t[c] = wp.where(d2[c] > near2, cos_t[c], 1.0)
+    wrap = (cos_t + vec8f(1.0)) * 0.5
+    return wp.cw_mul(wrap, wrap) + vec8f(0.2)
+
+
+@wp.func
+def _visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, m0: vec8f, m1: vec8f, m2: vec8f, m3: vec8f,
+                      s0: vec8f, s1: vec8f, s2: vec8f, s3: vec8f) -> vec8f:
+    """Chebyshev's visibility factor per corner (floored at :data:`VISIBILITY_FLOOR`).
+
+    ``m*`` / ``s*``: the corners' order-1 SH of the hit distance / squared hit distance.
+    """
+    qx = vec8f(pb[0]) - px
+    qy = vec8f(pb[1]) - py
+    qz = vec8f(pb[2]) - pz
+    r = wp.cw_mul(qx, qx) + wp.cw_mul(qy, qy) + wp.cw_mul(qz, qz)
+    for c in range(8):
+        r[c] = wp.sqrt(r[c])
+    inv = wp.cw_div(vec8f(1.0), wp.max(r, vec8f(1.0e-20)))
+    # direction to the point, times the order-1 basis constant (x, y, z are SH indices 3, 1, 2)
+    kdx = wp.cw_mul(qx, inv) * 0.48860251190291992
+    kdy = wp.cw_mul(qy, inv) * 0.48860251190291992
+    kdz = wp.cw_mul(qz, inv) * 0.48860251190291992
+    mean = m0 * 0.28209479177387814 + wp.cw_mul(m1, kdy) + wp.cw_mul(m2, kdz) + wp.cw_mul(m3, kdx)
+    mean2 = s0 * 0.28209479177387814 + wp.cw_mul(s1, kdy) + wp.cw_mul(s2, kdz) + wp.cw_mul(s3, kdx)
+    variance = wp.abs(wp.cw_mul(mean, mean) - mean2)
+    v = r - mean
+    cheb = wp.cw_div(variance, wp.max(variance + wp.cw_mul(v, v), vec8f(1.0e-30)))
+    cheb = wp.cw_mul(wp.cw_mul(cheb, cheb), cheb)
+    for c in range(8):
+        cheb[c] = wp.where(r[c] > mean[c], wp.where(r[c] > 0.0, cheb[c], 1.0), 1.0)
+    return wp.max(cheb, vec8f(VISIBILITY_FLOOR))
+
+
+@wp.func
+def _crushed(shape: vec8f) -> vec8f:
+    """DDGI's small-weight crush: floor 1e-6, then ``w < 0.2`` becomes ``w^3 / 0.04``."""
+    sc = wp.max(shape, vec8f(1.0e-6))
+    small = wp.cw_mul(wp.cw_mul(sc, sc), sc) * INV_CRUSH_SQUARED
+    for c in range(8):
+        sc[c] = wp.where(sc[c] < CRUSH_THRESHOLD, small[c], sc[c])
+    return sc
+
+
+@wp.func
+def _normalised(w: vec8f) -> vec8f:
     total = float(0.0)
     for c in range(8):
         total += w[c]
     if total > 0.0:
-        w = w * (1.0 / total)
-    return idx, w
+        return w * (1.0 / total)
+    return w
+
+
+@wp.func
+def corner_weights(vol: VolumeData, p: wp.vec3, n: wp.vec3, wo: wp.vec3):
+    """Indices and normalised weights ``(vec8i, vec8f)`` of the eight probes blended at ``p``.
+
+    ``n`` unit surface normal, ``wo`` unit direction to the viewer (or zero). World frame.
+    """
+    return corner_weights_local(vol, p, vol.to_local * n, wo)
+
+
+@wp.func
+def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
+    """:func:`corner_weights` with the normal already in the volume's frame (``nl = R^T n``).
+
+    The weights switched at run time by ``vol.use_*``, read from the per-probe arrays.
+    """
+    pl, pb, bx, by, bz, idx, w = _lattice(vol, p, nl, wo)
+    shaped = vol.use_backface != 0 or vol.use_visibility != 0
+    if shaped:
+        w = wp.max(w, vec8f(TRILINEAR_FLOOR))
+    if vol.use_validity != 0:
+        any_valid = int(0)
+        valid = vec8f()
+        for c in range(8):
+            v = vol.probe_valid[idx[c]]
+            any_valid = any_valid | v
+            valid[c] = float(v)
+        if any_valid != 0:
+            w = wp.cw_mul(w, valid)
+    if shaped:
+        px = vec8f()
+        py = vec8f()
+        pz = vec8f()
+        for c in range(8):
+            x = vol.probe_local[idx[c]]
+            px[c] = x[0]
+            py[c] = x[1]
+            pz[c] = x[2]
+        shape = vec8f(1.0)
+        if vol.use_backface != 0:
+            shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
+        if vol.use_visibility != 0:
+            m0 = vec8f()
+            m1 = vec8f()
+            m2 = vec8f()
+            m3 = vec8f()
+            s0 = vec8f()
+            s1 = vec8f()
+            s2 = vec8f()
+            s3 = vec8f()
+            for c in range(8):
+                probe = idx[c]
+                c0 = vol.visibility[probe, 0]
+                c1 = vol.visibility[probe, 1]
+                c2 = vol.visibility[probe, 2]
+                c3 = vol.visibility[probe, 3]
+                m0[c] = c0[0]
+                m1[c] = c1[0]
+                m2[c] = c2[0]
+                m3[c] = c3[0]
+                s0[c] = c0[1]
+                s1[c] = c1[1]
+                s2[c] = c2[1]
+                s3[c] = c3[1]
+            shape = wp.cw_mul(shape, _visibility_lanes(px, py, pz, pb, m0, m1, m2, m3, s0, s1, s2, s3))
+        w = wp.cw_mul(w, _crushed(shape))
+    return idx, _normalised(w)
+
+
+@functools.lru_cache(maxsize=None)
+def corner_weights_func(validity: bool, backface: bool, visibility: bool):
+    """``@wp.func (vol, cells, p, nl, wo) -> (vec8i, vec8f)``: :func:`corner_weights_local` with the
+    switches fixed at build time and the corner data read from a ``cells`` table (``[cell_count *
+    CELL_FIELDS] vec8f``, see :data:`CELL_FIELDS`); ``vol.use_*`` are not read."""
+    validity, backface, visibility = bool(validity), bool(backface), bool(visibility)
+    shaped = backface or visibility
+
+    def weights(vol: VolumeData, cells: wp.array(dtype=vec8f), p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
+        pl, pb, bx, by, bz, idx, w = _lattice(vol, p, nl, wo)
+        if wp.static(shaped):
+            w = wp.max(w, vec8f(TRILINEAR_FLOOR))
+        if wp.static(validity or shaped):
+            row = cell_index(vol, bx, by, bz)
+        if wp.static(validity):
+            w = wp.cw_mul(w, cells[row + 3])
+        if wp.static(shaped):
+            px = cells[row]
+            py = cells[row + 1]
+            pz = cells[row + 2]
+            shape = vec8f(1.0)
+            if wp.static(backface):
+                shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
+            if wp.static(visibility):
+                vis = _visibility_lanes(px, py, pz, pb, cells[row + 4], cells[row + 5], cells[row + 6], cells[row + 7],
+                                        cells[row + 8], cells[row + 9], cells[row + 10], cells[row + 11])
+                shape = wp.cw_mul(shape, vis)
+            w = wp.cw_mul(w, _crushed(shape))
+        if wp.static(validity or shaped):
+            w = _normalised(w)
+        # else: plain trilinear weights, which sum to 1 up to rounding
+        return idx, w
+
+    return wp.func(weights, name=f"corner_weights_v{int(validity)}b{int(backface)}s{int(visibility)}")
 
 
 @functools.lru_cache(maxsize=None)
@@ -261,19 +414,33 @@ def blend2_func(order: int):
 
 
 @functools.lru_cache(maxsize=None)
-def irradiance_kernel(order: int):
-    """Kernel ``(base, vol, points [N] vec3, normals [N] vec3, view_dirs [N or 1] vec3, has_view) -> (out [N] vec3)``.
+def irradiance_vector_type(order: int):
+    """The ``vec`` of one probe's row in the query's ``coeffs`` table: ``A_l L_lm`` at ``k * 3 + channel``
+    (``k = l(l+1) + m``), zero-padded to a multiple of 8 floats."""
+    count = 3 * (int(order) + 1) ** 2
+    return wp.types.vector(length=(count + 7) // 8 * 8, dtype=wp.float32)
 
-    Irradiance ``E(n) = sum_lm A_l L_lm Y_lm(R^T n)`` of the blended probes, W/m^2.
+
+@functools.lru_cache(maxsize=None)
+def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, visibility: bool = True):
+    """Kernel ``(base, vol, cells, coeffs, points [N] vec3, normals [N] vec3, view_dirs [N or 1] vec3, has_view)
+    -> (out [N] vec3)``, with the given weights (``vol.use_*`` are not read).
+
+    Irradiance ``E(n) = sum_lm Y_lm(R^T n) sum_c w_c A_l L_c,lm`` of the blended probes, W/m^2:
+    ``cells`` is the volume's corner table (:data:`CELL_FIELDS`; any ``vec8f`` array when
+    every extra weight is off), ``coeffs [probe_count]`` :func:`irradiance_vector_type`.
     Normals and view directions are normalised here.
     """
+    K = (int(order) + 1) ** 2
     basis = sh_basis_func(order)
-    blend = blend_func(order)
-    lobe = lobe_vector(order)
+    weights = corner_weights_func(validity, backface, visibility)
+    vec_t = irradiance_vector_type(order)
 
     def query_irradiance(
         base: int,
         vol: VolumeData,
+        cells: wp.array(dtype=vec8f),
+        coeffs: wp.array(dtype=vec_t),
         points: wp.array(dtype=wp.vec3),
         normals: wp.array(dtype=wp.vec3),
         view_dirs: wp.array(dtype=wp.vec3),
@@ -286,7 +453,16 @@ def irradiance_kernel(order: int):
         if has_view != 0:
             wo = wp.normalize(view_dirs[i])
         nl = vol.to_local * n
-        idx, w = corner_weights_local(vol, points[i], nl, wo)
-        out[i] = blend(vol, idx, w, wp.cw_mul(basis(nl), wp.static(lobe)))
+        idx, w = weights(vol, cells, points[i], nl, wo)
+        # blend whole coefficient rows (no branch on zero weights: the float64 reference multiplies too)
+        acc = vec_t()
+        for c in range(8):
+            acc = acc + coeffs[idx[c]] * w[c]
+        y = basis(nl)
+        e = wp.vec3(0.0)
+        for k in range(wp.static(K)):
+            e += wp.vec3(acc[3 * k], acc[3 * k + 1], acc[3 * k + 2]) * y[k]
+        out[i] = e
 
-    return wp.kernel(query_irradiance, module="unique", enable_backward=False, name=f"query_irradiance_o{order}")
+    tag = f"v{int(bool(validity))}b{int(bool(backface))}s{int(bool(visibility))}"
+    return wp.kernel(query_irradiance, module="unique", enable_backward=False, name=f"query_irradiance_o{order}_{tag}")

@@ -68,6 +68,10 @@ class DeviceVolume:
     ``data(...)`` gives the :class:`shprobe.kernels.interpolate.VolumeData` struct to pass
     to kernels, with the query options filled in. Built by :func:`upload`; reuse it for many
     queries (the query functions accept it in place of a volume).
+
+    The irradiance query also reads two tables derived from the uploaded arrays on its first
+    use: :meth:`cells` (384 bytes per lattice cell; only with an extra weight on) and
+    :meth:`irradiance_coefficients` (``4 * 3 * coeff_count`` bytes per probe, rounded up to 32).
     """
 
     def __init__(self, volume: ProbeVolume, device):
@@ -91,6 +95,53 @@ class DeviceVolume:
         self.inv_spacing = wp.vec3(*(1.0 / grid.spacing).astype(np.float32))
         self.resolution = wp.vec3i(*grid.resolution)
         self.all_invalid = not bool(np.any(volume.state != ProbeState.INVALID))
+        self._cells = None
+        self._irradiance_coeffs = None
+        self._no_cells = None
+
+    # Tables of the irradiance query (kernels.interpolate.irradiance_kernel), built on first use
+    # from the arrays uploaded above, so they match them even if the host volume changed since.
+
+    def cells(self, needed: bool = True) -> wp.array:
+        """The corner table ``[cell_count * CELL_FIELDS]`` vec8f (see :data:`~shprobe.kernels.interpolate.CELL_FIELDS`).
+
+        ``needed=False`` (every extra weight off): a one-row placeholder, nothing is built.
+        """
+        if not needed:
+            if self._no_cells is None:
+                self._no_cells = wp.zeros(1, dtype=kint.vec8f, device=self.device)
+            return self._no_cells
+        if self._cells is None:
+            res = np.array([self.resolution[0], self.resolution[1], self.resolution[2]], dtype=np.int64)
+            cres = np.maximum(res - 1, 1)
+            c = np.arange(int(np.prod(cres)), dtype=np.int64)
+            corner = np.stack([c % cres[0], (c // cres[0]) % cres[1], c // (cres[0] * cres[1])], axis=1)
+            offsets = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)])  # corner k's offset
+            coords = np.minimum(corner[:, None, :] + offsets[None], res - 1)  # [cells, 8, 3]
+            idx = coords[..., 0] + res[0] * (coords[..., 1] + res[1] * coords[..., 2])
+            table = np.empty((c.size, kint.CELL_FIELDS, 8), np.float32)
+            table[:, 0:3] = self.probe_local.numpy()[idx].transpose(0, 2, 1)
+            valid = self.probe_valid.numpy()[idx]
+            table[:, 3] = np.where(valid.any(axis=1, keepdims=True), valid, 1)
+            vis = self.visibility.numpy()[idx]  # [cells, 8, 4, 2]
+            table[:, 4:8] = vis[..., 0].transpose(0, 2, 1)
+            table[:, 8:12] = vis[..., 1].transpose(0, 2, 1)
+            self._cells = wp.array(table.reshape(-1, 8), dtype=kint.vec8f, device=self.device)
+        return self._cells
+
+    def irradiance_coefficients(self) -> wp.array:
+        """``[probe_count]`` :func:`~shprobe.kernels.interpolate.irradiance_vector_type` rows: ``A_l L_lm``."""
+        if self._irradiance_coeffs is None:
+            from .sh import cosine_lobe_factors
+
+            order = self.order
+            lobe = np.repeat(cosine_lobe_factors(order), 2 * np.arange(order + 1) + 1)
+            coeffs = self.coefficients.numpy().astype(np.float64) * lobe[None, :, None]
+            vec_t = kint.irradiance_vector_type(order)
+            rows = np.zeros((coeffs.shape[0], vec_t._length_), np.float32)
+            rows[:, :coeffs[0].size] = coeffs.reshape(coeffs.shape[0], -1)
+            self._irradiance_coeffs = wp.array(rows, dtype=vec_t, device=self.device)
+        return self._irradiance_coeffs
 
     def data(self, *, normal_bias: float = 0.0, view_bias: float = 0.0, validity: bool = True,
              backface: bool = True, visibility: bool = True) -> kint.VolumeData:
@@ -189,7 +240,7 @@ def check_points(name: str, x: Any, count: int | None = None, *, nonzero: bool =
     if count is not None and a.shape[0] != count:
         raise InvalidArgumentError(name, f"must have {count} rows to match points, got {a.shape[0]}")
     if nonzero:
-        zero = np.linalg.norm(a, axis=1) < 1e-12
+        zero = np.einsum("ij,ij->i", a, a) < 1e-24  # |row| < 1e-12 without the [N, 3] temporaries of norm()
         if zero.any():
             raise InvalidArgumentError(name, f"holds {int(zero.sum())} zero-length vector(s) (first at row {int(np.argmax(zero))})")
     return a
@@ -211,35 +262,69 @@ def _check_chunk(chunk_size: int) -> int:
 
 def run_pointwise(kernel, dev, fixed_inputs_before, arrays: dict[str, Any], fixed_inputs_after, *, count: int,
                   out_dtype=wp.vec3, outputs: int = 1, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                  threads: int | None = None, warp_out: bool = False):
+                  threads: int | None = None, warp_out: bool = False, out: list | None = None):
     """Launch a per-point kernel over device or host arrays, chunked for host inputs.
 
     ``arrays`` maps names to ``[N, ...]`` host numpy arrays (already checked, float32-ready)
     or device Warp arrays with their Warp dtype as ``(array, dtype)``. The kernel takes
-    ``(base, *fixed_inputs_before, *arrays, *fixed_inputs_after, *outs)``.
+    ``(base, *fixed_inputs_before, *arrays, *fixed_inputs_after, *outs)``. ``out``: one
+    checked destination per output (see :func:`check_out`) instead of fresh arrays.
+
+    On the CPU, float32 host chunks are passed to the kernel without a copy and the kernel
+    writes straight into the numpy results.
     """
     split = {} if threads is None else {"threads": threads}
     if warp_out:
         ws = [a for a, _ in arrays.values()]
-        outs = [wp.empty(count, dtype=out_dtype, device=dev) for _ in range(outputs)]
+        outs = list(out) if out is not None else [wp.empty(count, dtype=out_dtype, device=dev) for _ in range(outputs)]
         launch_split(kernel, count, [*fixed_inputs_before, *ws, *fixed_inputs_after], outs, device=dev, **split)
         return outs
-    results = [np.empty((count, int(getattr(out_dtype, "_length_", 1))), dtype=np.float32) for _ in range(outputs)]
+    width = int(getattr(out_dtype, "_length_", 1))
+    results = list(out) if out is not None else [np.empty((count, width), dtype=np.float32) for _ in range(outputs)]
+    host = dev.is_cpu
+
+    def to_device(a: np.ndarray, dtype) -> wp.array:
+        a = np.ascontiguousarray(a, dtype=np.float32)
+        return wp.array(a, dtype=dtype, device=dev, copy=not host)
+
     for lo in range(0, count, chunk_size):
         hi = min(count, lo + chunk_size)
         ws = []
         for a, dtype in arrays.values():
             if is_warp_array(a):
                 ws.append(a[lo:hi] if a.shape[0] == count else a)
-            elif a.shape[0] == count:
-                ws.append(wp.array(np.ascontiguousarray(a[lo:hi], dtype=np.float32), dtype=dtype, device=dev))
             else:
-                ws.append(wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=dtype, device=dev))
-        outs = [wp.empty(hi - lo, dtype=out_dtype, device=dev) for _ in range(outputs)]
+                ws.append(to_device(a[lo:hi] if a.shape[0] == count else a, dtype))
+        if host:  # the results' rows lo:hi are contiguous float32: the kernel fills them in place
+            outs = [wp.array(r[lo:hi], dtype=out_dtype, device=dev, copy=False) for r in results]
+        else:
+            outs = [wp.empty(hi - lo, dtype=out_dtype, device=dev) for _ in results]
         launch_split(kernel, hi - lo, [*fixed_inputs_before, *ws, *fixed_inputs_after], outs, device=dev, **split)
-        for r, o in zip(results, outs):
-            r[lo:hi] = o.numpy().reshape(hi - lo, -1)
+        if not host:
+            for r, o in zip(results, outs):
+                r[lo:hi] = o.numpy().reshape(hi - lo, -1)
     return results
+
+
+def check_out(out: Any, count: int, dev, warp_out: bool, width: int = 3, name: str = "out"):
+    """A caller's destination for ``count`` results: with Warp inputs, a contiguous float32
+    Warp array (``[N]`` vec3 or ``[N, 3]``) on the launch device, returned as a vec3 view;
+    with host inputs, a C-contiguous float32 numpy array ``[N, 3]``."""
+    if warp_out:
+        view = _device_vec3(out, dev) if width == 3 else None
+        if view is None:
+            raise InvalidArgumentError(name, f"must be a contiguous float32 Warp array ([N] vec3 or [N, 3]) on {dev} "
+                                             "when the inputs are Warp arrays")
+        rows = view.shape[0]
+    else:
+        if not isinstance(out, np.ndarray) or out.dtype != np.float32 or out.ndim != 2 or out.shape[1] != width \
+                or not out.flags.c_contiguous or not out.flags.writeable:
+            raise InvalidArgumentError(name, f"must be a writeable C-contiguous float32 numpy array [N, {width}] "
+                                             "when the inputs are host arrays")
+        view, rows = out, out.shape[0]
+    if rows != count:
+        raise InvalidArgumentError(name, f"must have {count} rows to match points, got {rows}")
+    return view
 
 
 def prepare_points(dev, points, normals, view_dirs):
@@ -290,6 +375,7 @@ def irradiance(
     device=None,
     threads: int | None = None,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    out=None,
 ):
     """Irradiance ``[N, 3]`` (W/m^2, float32) from ``volume`` at ``points`` ``[N, 3]`` facing ``normals`` ``[N, 3]``.
 
@@ -301,20 +387,29 @@ def irradiance(
     else 0. ``validity``, ``backface`` and ``visibility`` switch the extra weights (all off:
     plain trilinear interpolation). ``device``: the Warp device (default: that of Warp-array
     inputs, else the CPU); ``threads``: CPU launch threads (default every core).
+    ``out``: write the result there and return it (no new allocation): with Warp inputs a
+    contiguous float32 Warp array on the device (``[N]`` vec3 or ``[N, 3]``), else a
+    C-contiguous float32 numpy ``[N, 3]``. Repeated queries of the same size can reuse one.
     """
     volume = as_volume(volume)
     chunk_size = _check_chunk(chunk_size)
     dev = _device_for(device, points, normals, view_dirs)
     count, arrays, has_view, warp_out = prepare_points(dev, points, normals, view_dirs)
+    dest = None if out is None else check_out(out, count, dev, warp_out)
     nb, vb = default_biases(volume, normal_bias, view_bias, visibility=visibility, has_view=has_view)
     dv = upload(volume, dev)
+    validity, backface, visibility = bool(validity), bool(backface), bool(visibility)
     data = dv.data(normal_bias=nb, view_bias=vb, validity=validity, backface=backface, visibility=visibility)
-    kernel = kint.irradiance_kernel(dv.order)
+    kernel = kint.irradiance_kernel(dv.order, validity, backface, visibility)
     if count == 0:
+        if dest is not None:
+            return out
         return wp.empty(0, dtype=wp.vec3, device=dev) if warp_out else np.zeros((0, 3), np.float32)
-    (out,) = run_pointwise(kernel, dev, [data], arrays, [int(has_view)], count=count, chunk_size=chunk_size,
-                           threads=threads, warp_out=warp_out)
-    return out
+    tables = [dv.cells(validity or backface or visibility), dv.irradiance_coefficients()]
+    (result,) = run_pointwise(kernel, dev, [data, *tables], arrays, [int(has_view)], count=count,
+                              chunk_size=chunk_size, threads=threads, warp_out=warp_out,
+                              out=None if dest is None else [dest])
+    return result if dest is None else out
 
 
 # --------------------------------------------------------------------------- float64 reference
