@@ -6,6 +6,7 @@ the launch device). Every check raises :class:`InvalidArgumentError` naming the 
 
 from __future__ import annotations
 
+import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Sequence
@@ -126,6 +127,34 @@ def check_directions(name: str, x: Any, *, normalize: bool = True, dtype=np.floa
     if normalize:
         d = d / n[:, None]
     return d.astype(dtype, copy=False)
+
+
+def check_device_array(name: str, x: wp.array, *, nonzero: bool = False, lo: float = -math.inf,
+                       hi: float = math.inf) -> wp.array:
+    """``x`` (a float32 ``vec3`` or scalar Warp array) checked where it lies, as the host checks do:
+    finite, rows of length at least 1e-12 with ``nonzero``, every value in ``[lo, hi]``. One
+    small kernel and a 12-byte read-back; no copy of the data."""
+    from .kernels import checks
+
+    count = x.shape[0]
+    if count == 0:
+        return x
+    counts = wp.zeros(3, dtype=wp.int32, device=x.device)
+    lo32, hi32 = float(max(lo, -3.0e38)), float(min(hi, 3.0e38))
+    if x.dtype == wp.vec3:
+        wp.launch(checks.count_invalid_vec3, dim=count, inputs=[x, 1e-24 if nonzero else -1.0, lo32, hi32],
+                  outputs=[counts], device=x.device)
+    else:
+        wp.launch(checks.count_invalid_scalar, dim=count, inputs=[x, lo32, hi32], outputs=[counts], device=x.device)
+    bad_finite, bad_zero, bad_range = (int(c) for c in counts.numpy())
+    if bad_finite:
+        raise InvalidArgumentError(name, f"holds {bad_finite} NaN or infinite value(s)")
+    if bad_zero:
+        raise InvalidArgumentError(name, f"holds {bad_zero} zero-length vector(s)")
+    if bad_range:
+        want = "must be non-negative" if lo == 0.0 and hi == math.inf else f"must lie in [{lo}, {hi}]"
+        raise InvalidArgumentError(name, f"{want} ({bad_range} row(s) outside)")
+    return x
 
 
 def device_vec3_view(x: Any, device: wp.context.Device) -> wp.array | None:

@@ -14,8 +14,9 @@ Inputs: ``points``, ``normals`` (and ``view_dirs``) ``[N, 3]`` numpy (any real d
 normals need not be unit) or Warp arrays. Numpy inputs are checked (shape, finiteness,
 non-zero normals) and processed in chunks of ``chunk_size`` points, so any ``N`` fits in
 memory; the result is ``[N, 3]`` float32 numpy. Contiguous float32 Warp arrays already on
-the launch device (``vec3`` or ``[N, 3]``) are used as they are, unchecked and uncopied,
-and the result is a Warp ``vec3`` array on that device.
+the launch device (``vec3`` or ``[N, 3]``) are used uncopied: one small kernel checks them
+where they lie (finite, non-zero normals; :func:`shprobe._arrays.check_device_array`), and
+the result is a Warp ``vec3`` array on that device.
 
 ``view_dirs`` point from the surface **towards the viewer** (the outgoing direction
 ``wo``); the view bias moves the lookup point along them.
@@ -31,7 +32,8 @@ import numpy as np
 import warp as wp
 
 from . import conventions as cv
-from ._arrays import check_array, device_vec3_view as _device_vec3, is_warp_array, launch_split, resolve_device
+from ._arrays import (check_array, check_device_array, device_vec3_view as _device_vec3, is_warp_array, launch_split,
+                      resolve_device)
 from .errors import InvalidArgumentError
 from .kernels import interpolate as kint
 from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume
@@ -330,7 +332,8 @@ def check_out(out: Any, count: int, dev, warp_out: bool, width: int = 3, name: s
 def prepare_points(dev, points, normals, view_dirs):
     """Checked inputs: ``(count, arrays dict, has_view, warp_out)``.
 
-    Device-resident float32 Warp inputs pass through; anything else is checked on the host.
+    Device-resident float32 Warp inputs are checked where they lie and pass through uncopied;
+    anything else is checked on the host.
     """
     fast = [_device_vec3(x, dev) for x in (points, normals)]
     fast_view = None if view_dirs is None else _device_vec3(view_dirs, dev)
@@ -341,6 +344,10 @@ def prepare_points(dev, points, normals, view_dirs):
             raise InvalidArgumentError("normals", f"must have {count} rows to match points, got {fast[1].shape[0]}")
         if fast_view is not None and fast_view.shape[0] != count:
             raise InvalidArgumentError("view_dirs", f"must have {count} rows to match points, got {fast_view.shape[0]}")
+        check_device_array("points", fast[0])
+        check_device_array("normals", fast[1], nonzero=True)
+        if fast_view is not None:
+            check_device_array("view_dirs", fast_view, nonzero=True)
         arrays = {"points": (fast[0], wp.vec3), "normals": (fast[1], wp.vec3)}
         if fast_view is None:
             arrays["view_dirs"] = (wp.zeros(1, dtype=wp.vec3, device=dev), wp.vec3)

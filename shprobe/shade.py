@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from ._arrays import check_array, device_vec3_view, is_warp_array, launch_split, resolve_device
+from ._arrays import check_array, check_device_array, device_vec3_view, is_warp_array, launch_split, resolve_device
 from ._io import atomic_path
 from .errors import InvalidArgumentError
 from .kernels import dfg as kdfg
@@ -426,6 +426,10 @@ def shade(
         for name, a in zip(("normals", "view_dirs", "base_color", "roughness", "metallic"), fast[1:] + scalars):
             if a.shape[0] != count:
                 raise InvalidArgumentError(name, f"must have {count} rows to match points, got {a.shape[0]}")
+        for name, a, opts in zip(("points", "normals", "view_dirs", "base_color", "roughness", "metallic"),
+                                 fast + scalars, ({}, {"nonzero": True}, {"nonzero": True}, {"lo": 0.0},
+                                                  {"lo": 0.0, "hi": 1.0}, {"lo": 0.0, "hi": 1.0})):
+            check_device_array(name, a, **opts)
         arrays = {k: (a, t) for k, a, t in zip(
             ("points", "normals", "view_dirs", "base_color", "roughness", "metallic"), fast + scalars,
             (wp.vec3, wp.vec3, wp.vec3, wp.vec3, wp.float32, wp.float32))}

@@ -228,6 +228,25 @@ def test_warp_arrays_pass_through(device, rng):
     np.testing.assert_allclose(query.irradiance(dv, pw, nw).numpy(), out.numpy())
 
 
+@pytest.mark.parametrize("name, bad, message", [
+    ("points", [np.nan, 0.0, 0.0], "NaN or infinite"),
+    ("points", [np.inf, 0.0, 0.0], "NaN or infinite"),
+    ("normals", [0.0, 0.0, 0.0], "zero-length"),
+    ("normals", [0.0, np.nan, 1.0], "NaN or infinite"),
+    ("view_dirs", [0.0, 0.0, 0.0], "zero-length"),
+])
+def test_warp_inputs_are_checked_where_they_lie(device, rng, name, bad, message):
+    """Device arrays are not copied to the host, but a bad row still gives one clear error."""
+    vol = random_volume(rng)
+    arrays = {"points": vol.grid.positions()[:50] + 0.1, "normals": _unit(rng.normal(size=(50, 3))),
+              "view_dirs": _unit(rng.normal(size=(50, 3)))}
+    arrays[name][17] = bad
+    w = {k: wp.array(v.astype(np.float32), dtype=wp.vec3, device=device) for k, v in arrays.items()}
+    with pytest.raises(InvalidArgumentError, match=message) as info:
+        query.irradiance(vol, w["points"], w["normals"], view_dirs=w["view_dirs"])
+    assert info.value.argument == name
+
+
 def test_volume_file_round_trip_query(tmp_path, rng):
     vol = random_volume(rng)
     path = vol.save(tmp_path / "v.npz")

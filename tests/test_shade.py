@@ -103,6 +103,25 @@ def test_warp_inputs_pass_through(device, rng):
     np.testing.assert_allclose(out.numpy(), shade(vol, *args, device=device), rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.parametrize("index, value, name", [
+    (0, np.nan, "points"),
+    (1, 0.0, "normals"),
+    (2, 0.0, "view_dirs"),
+    (3, -0.5, "base_color"),
+    (4, 2.0, "roughness"),
+    (5, -1.0, "metallic"),
+    (5, np.nan, "metallic"),
+])
+def test_warp_inputs_are_checked_where_they_lie(device, rng, index, value, name):
+    vol = random_volume(rng)
+    args = [np.array(a, dtype=np.float32) for a in _inputs(rng, vol, 64)]
+    args[index][9] = value
+    arrays = [wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32, device=device) for a in args]
+    with pytest.raises(InvalidArgumentError) as info:
+        shade(vol, *arrays)
+    assert info.value.argument == name
+
+
 @pytest.mark.parametrize("change, name", [
     (dict(base_color=np.ones((3, 3))), "base_color"),
     (dict(base_color=-np.ones(3)), "base_color"),
