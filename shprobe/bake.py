@@ -328,37 +328,34 @@ def dilate(grid: ProbeGrid, filled: np.ndarray, fields: dict[str, np.ndarray]) -
     (still False only where no probe was ever filled).
     """
     nx, ny, nz = grid.resolution
-    filled = filled.copy().reshape(nz, ny, nx)
-    views = {k: v.reshape(nz, ny, nx, -1) for k, v in fields.items()}
+    filled = np.asarray(filled, dtype=bool).reshape(-1).copy()
+    flat = {k: v.reshape(filled.shape[0], -1) for k, v in fields.items()}
     offsets = [(dz, dy, dx) for dz in (-1, 0, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dz, dy, dx) != (0, 0, 0)]
-
-    def shifted(a: np.ndarray, dz: int, dy: int, dx: int, fill) -> np.ndarray:
-        # out[z, y, x] = a[z + dz, y + dy, x + dx] where inside the grid
-        out = np.full_like(a, fill)
-        zs = slice(max(0, -dz), nz - max(0, dz))
-        ys = slice(max(0, -dy), ny - max(0, dy))
-        xs = slice(max(0, -dx), nx - max(0, dx))
-        zt = slice(max(0, dz), nz - max(0, -dz))
-        yt = slice(max(0, dy), ny - max(0, -dy))
-        xt = slice(max(0, dx), nx - max(0, -dx))
-        out[zs, ys, xs] = a[zt, yt, xt]
-        return out
-
-    while not filled.all():
-        count = np.zeros(filled.shape, dtype=np.int64)
-        sums = {k: np.zeros(v.shape, dtype=np.float64) for k, v in views.items()}
+    # Only the unfilled probes are visited (a handful in most volumes), their neighbours found
+    # by index arithmetic; each sum runs over the 26 offsets in this fixed order in float64.
+    while True:
+        todo = np.nonzero(~filled)[0]
+        if todo.size == 0:
+            break
+        z, rest = np.divmod(todo, nx * ny)
+        y, x = np.divmod(rest, nx)
+        count = np.zeros(todo.size, dtype=np.int64)
+        sums = {k: np.zeros((todo.size, v.shape[1]), dtype=np.float64) for k, v in flat.items()}
         for dz, dy, dx in offsets:
-            nb = shifted(filled, dz, dy, dx, False)
-            count += nb
-            for k, v in views.items():
-                sums[k] += np.where(nb[..., None], shifted(v, dz, dy, dx, 0).astype(np.float64), 0.0)
-        grow = (~filled) & (count > 0)
+            zz, yy, xx = z + dz, y + dy, x + dx
+            inside = (zz >= 0) & (zz < nz) & (yy >= 0) & (yy < ny) & (xx >= 0) & (xx < nx)
+            nb = np.where(inside, xx + nx * (yy + ny * zz), 0)
+            ok = inside & filled[nb]
+            count += ok
+            for k, v in flat.items():
+                sums[k] += np.where(ok[:, None], v[nb].astype(np.float64), 0.0)
+        grow = count > 0
         if not grow.any():
             break
-        for k, v in views.items():
-            v[grow] = (sums[k][grow] / count[grow][:, None]).astype(v.dtype)
-        filled = filled | grow
-    return filled.reshape(-1)
+        for k, v in flat.items():
+            v[todo[grow]] = (sums[k][grow] / count[grow][:, None]).astype(v.dtype)
+        filled[todo[grow]] = True
+    return filled
 
 
 # --------------------------------------------------------------------------------------

@@ -537,8 +537,12 @@ class Scene:
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds ``(lo [3], hi [3])`` float64."""
-        p = np.asarray(self.positions, dtype=np.float64)
-        return p.min(axis=0), p.max(axis=0)
+        p = np.asarray(self.positions)
+        # column by column: numpy's axis-0 reduction of a narrow [N, 3] array is ~10x slower,
+        # and min/max are exact in the stored precision
+        lo = np.array([p[:, k].min() for k in range(3)], dtype=np.float64)
+        hi = np.array([p[:, k].max() for k in range(3)], dtype=np.float64)
+        return lo, hi
 
     @property
     def triangle_albedo(self) -> np.ndarray:
