@@ -74,6 +74,7 @@ __all__ = [
     "blend2_func",
     "irradiance_vector_type",
     "irradiance_kernel",
+    "probe_irradiance_kernel",
 ]
 
 #: Distance, in cells of the smallest spacing, under which a probe counts as at the shading point.
@@ -466,3 +467,39 @@ def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, 
 
     tag = f"v{int(bool(validity))}b{int(bool(backface))}s{int(bool(visibility))}"
     return wp.kernel(query_irradiance, module="unique", enable_backward=False, name=f"query_irradiance_o{order}_{tag}")
+
+
+@functools.lru_cache(maxsize=None)
+def probe_irradiance_kernel(order: int):
+    """Kernel ``(base, vol, points [N] vec3, normals [N] vec3, view_dirs [N or 1] vec3, has_view) -> (out [N] vec3)``:
+    the same irradiance as :func:`irradiance_kernel`, reading the per-probe arrays of ``vol``
+    (weights switched by ``vol.use_*`` at run time, as the shading kernels do) and no tables.
+
+    The CUDA layout. On an H100 the table kernel ran 2.6x slower than this one (its 384-byte
+    cell rows and 32-float coefficient rows are made for the CPU's 8-wide lanes), while on
+    the CPU the tables are 1.5-2x faster; benchmarks/RESULTS.md has the figures.
+    """
+    basis = sh_basis_func(order)
+    blend = blend_func(order)
+    lobe = lobe_vector(order)
+
+    def query_irradiance_probes(
+        base: int,
+        vol: VolumeData,
+        points: wp.array(dtype=wp.vec3),
+        normals: wp.array(dtype=wp.vec3),
+        view_dirs: wp.array(dtype=wp.vec3),
+        has_view: int,
+        out: wp.array(dtype=wp.vec3),
+    ):
+        i = base + wp.tid()
+        n = wp.normalize(normals[i])
+        wo = wp.vec3(0.0)
+        if has_view != 0:
+            wo = wp.normalize(view_dirs[i])
+        nl = vol.to_local * n
+        idx, w = corner_weights_local(vol, points[i], nl, wo)
+        out[i] = blend(vol, idx, w, wp.cw_mul(basis(nl), wp.static(lobe)))
+
+    return wp.kernel(query_irradiance_probes, module="unique", enable_backward=False,
+                     name=f"query_irradiance_probes_o{order}")

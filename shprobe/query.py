@@ -329,6 +329,11 @@ def check_out(out: Any, count: int, dev, warp_out: bool, width: int = 3, name: s
     return view
 
 
+#: Query kernel layout: None picks per device (tables on the CPU, probe arrays on CUDA);
+#: "tables" or "probes" forces one (tests and benchmarks compare the two).
+LAYOUT: str | None = None
+
+
 def prepare_points(dev, points, normals, view_dirs):
     """Checked inputs: ``(count, arrays dict, has_view, warp_out)``.
 
@@ -407,12 +412,18 @@ def irradiance(
     dv = upload(volume, dev)
     validity, backface, visibility = bool(validity), bool(backface), bool(visibility)
     data = dv.data(normal_bias=nb, view_bias=vb, validity=validity, backface=backface, visibility=visibility)
-    kernel = kint.irradiance_kernel(dv.order, validity, backface, visibility)
+    # CPU: per-cell tables laid out for 8-wide SIMD; CUDA: the per-probe arrays (the tables
+    # measured 2.6x slower there; see kernels.interpolate.probe_irradiance_kernel)
+    use_tables = not dev.is_cuda if LAYOUT is None else LAYOUT == "tables"
+    if use_tables:
+        kernel = kint.irradiance_kernel(dv.order, validity, backface, visibility)
+    else:
+        kernel = kint.probe_irradiance_kernel(dv.order)
     if count == 0:
         if dest is not None:
             return out
         return wp.empty(0, dtype=wp.vec3, device=dev) if warp_out else np.zeros((0, 3), np.float32)
-    tables = [dv.cells(validity or backface or visibility), dv.irradiance_coefficients()]
+    tables = [dv.cells(validity or backface or visibility), dv.irradiance_coefficients()] if use_tables else []
     (result,) = run_pointwise(kernel, dev, [data, *tables], arrays, [int(has_view)], count=count,
                               chunk_size=chunk_size, threads=threads, warp_out=warp_out,
                               out=None if dest is None else [dest])

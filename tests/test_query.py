@@ -69,7 +69,9 @@ def test_points_outside_clamp_to_the_border(device, rng):
     dict(), PLAIN, dict(visibility=False), dict(backface=False), dict(validity=False),
     dict(normal_bias=0.07, view_bias=0.11),
 ])
-def test_kernel_matches_float64_reference(device, rng, options):
+@pytest.mark.parametrize("layout", ["tables", "probes"])  # the CPU's and CUDA's default kernels, on either device
+def test_kernel_matches_float64_reference(device, rng, options, layout, monkeypatch):
+    monkeypatch.setattr(query, "LAYOUT", layout)
     vol = random_volume(rng, rotation=sh.rotation_from_quaternion(rng.normal(size=4)))
     n = 4000
     points = vol.grid.positions()[rng.integers(0, vol.probe_count, n)] + rng.normal(size=(n, 3)) * 0.4
@@ -82,7 +84,9 @@ def test_kernel_matches_float64_reference(device, rng, options):
 
 
 @pytest.mark.parametrize("order", [0, 3])
-def test_other_orders_match_float64_reference(rng, order):
+@pytest.mark.parametrize("layout", ["tables", "probes"])
+def test_other_orders_match_float64_reference(rng, order, layout, monkeypatch):
+    monkeypatch.setattr(query, "LAYOUT", layout)
     vol = random_volume(rng, order=order, rotation=sh.rotation_from_quaternion(rng.normal(size=4)))
     points = vol.grid.positions()[rng.integers(0, vol.probe_count, 2000)] + rng.normal(size=(2000, 3)) * 0.4
     normals = rng.normal(size=(2000, 3))
