@@ -422,6 +422,16 @@ def irradiance_vector_type(order: int):
     return wp.types.vector(length=(count + 7) // 8 * 8, dtype=wp.float32)
 
 
+@wp.func
+def _query_directions(vol: VolumeData, normals: wp.array(dtype=wp.vec3), view_dirs: wp.array(dtype=wp.vec3),
+                      has_view: int, i: int):
+    """Point ``i``'s unit normal in the volume's frame and its unit view direction (world; zero without one)."""
+    wo = wp.vec3(0.0)
+    if has_view != 0:
+        wo = wp.normalize(view_dirs[i])
+    return vol.to_local * wp.normalize(normals[i]), wo
+
+
 @functools.lru_cache(maxsize=None)
 def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, visibility: bool = True):
     """Kernel ``(base, vol, cells, coeffs, points [N] vec3, normals [N] vec3, view_dirs [N or 1] vec3, has_view)
@@ -449,11 +459,7 @@ def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, 
         out: wp.array(dtype=wp.vec3),
     ):
         i = base + wp.tid()
-        n = wp.normalize(normals[i])
-        wo = wp.vec3(0.0)
-        if has_view != 0:
-            wo = wp.normalize(view_dirs[i])
-        nl = vol.to_local * n
+        nl, wo = _query_directions(vol, normals, view_dirs, has_view, i)
         idx, w = weights(vol, cells, points[i], nl, wo)
         # blend whole coefficient rows (no branch on zero weights: the float64 reference multiplies too)
         acc = vec_t()
@@ -493,11 +499,7 @@ def probe_irradiance_kernel(order: int):
         out: wp.array(dtype=wp.vec3),
     ):
         i = base + wp.tid()
-        n = wp.normalize(normals[i])
-        wo = wp.vec3(0.0)
-        if has_view != 0:
-            wo = wp.normalize(view_dirs[i])
-        nl = vol.to_local * n
+        nl, wo = _query_directions(vol, normals, view_dirs, has_view, i)
         idx, w = corner_weights_local(vol, points[i], nl, wo)
         out[i] = blend(vol, idx, w, wp.cw_mul(basis(nl), wp.static(lobe)))
 

@@ -1,0 +1,91 @@
+"""Where a bake's time goes: BVH builds, BVH constructor and passes per launch, a large bake,
+and a host profile (``cProfile``) of one bake.
+
+    python benchmarks/profile_bake.py [--device cuda] [--scene box_field] [--large 44]
+
+Each bake is timed whole (median of repeats, after an untimed warm-up) and reported as
+path segments per second, as ``bench_bake`` does. What this showed on an H100 is in
+``benchmarks/RESULTS.md`` (GPU, the bake rows of run B).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pstats
+import statistics
+import time
+
+import warp as wp
+
+try:
+    from .bench_trace import bake_grid
+    from ._common import load_scene
+except ImportError:  # pragma: no cover - run as a script
+    from bench_trace import bake_grid
+    from _common import load_scene
+
+from shprobe import ProbeGrid
+from shprobe._arrays import resolve_device
+from shprobe.bake import bake
+
+
+def _timed(fn, repeats: int):
+    fn()
+    wp.synchronize()
+    times, result = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = fn()
+        wp.synchronize()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), result
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cpu", help="Warp device (default cpu)")
+    p.add_argument("--scene", default="box_field", help="built-in scene (default box_field)")
+    p.add_argument("--large", type=int, default=44, metavar="N", help="probes per axis of the large bake (0: skip)")
+    p.add_argument("--repeats", type=int, default=2, help="timed repeats per figure (default 2)")
+    args = p.parse_args(argv)
+    wp.config.quiet = True
+    dev = resolve_device(args.device)
+    scene = load_scene(args.scene)
+    grid = bake_grid(args.scene, scene, False)
+    ctors = ("lbvh", "sah") if dev.is_cuda else ("sah",)
+    print(f"{args.scene}: {grid.probe_count} probes x 256 rays on {dev}", flush=True)
+    for ctor in ctors:
+        t, _ = _timed(lambda: scene.to_warp(dev, bvh_constructor=ctor), args.repeats)
+        print(f"BVH build {ctor}: {t * 1e3:.1f} ms", flush=True)
+
+    def run(g, ctor, ppl):
+        return bake(scene, g, rays_per_probe=256, bounces=4, device=dev, bvh_constructor=ctor, passes_per_launch=ppl)
+
+    for ctor in ctors:
+        for ppl in (1, None):
+            t, v = _timed(lambda: run(grid, ctor, ppl), args.repeats)
+            segs = v.metadata["segments_traced"]
+            print(f"bake {ctor}, passes_per_launch={ppl}: {t * 1e3:.1f} ms, {segs} segments, "
+                  f"{segs / t / 1e9:.3f} Gseg/s", flush=True)
+    if args.large:
+        big = ProbeGrid.fit(scene, resolution=(args.large,) * 3)
+        for ctor in ctors:
+            t, v = _timed(lambda: run(big, ctor, None), 1)
+            segs = v.metadata["segments_traced"]
+            print(f"bake {args.large}^3 {ctor}: {t * 1e3:.1f} ms, {segs} segments, {segs / t / 1e9:.3f} Gseg/s",
+                  flush=True)
+    prof = cProfile.Profile()
+    prof.enable()
+    run(grid, None, None)
+    wp.synchronize()
+    prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(15)
+    print(out.getvalue(), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
