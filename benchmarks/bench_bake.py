@@ -51,7 +51,7 @@ def _median(fn, repeats: int) -> float:
 def grid_for(scene, name: str, quick: bool) -> ProbeGrid:
     if name == "cornell_box":
         n = 6 if quick else 8
-        return ProbeGrid.fit(scene, resolution=(n, n, n))
+        return ProbeGrid.fit(scene, resolution=(n, n, n), layout="centres")  # as the recorded figures
     # box_field: a block of the field, 1.5 m and 4.5 m above the ground
     n = 8 if quick else 16
     return ProbeGrid(origin=(-24.0, 1.5, -24.0), spacing=(48.0 / (n - 1), 3.0, 48.0 / (n - 1)), resolution=(n, 2, n))

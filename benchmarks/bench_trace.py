@@ -43,15 +43,19 @@ WARP_DEFAULT_LEAF_SIZE = 4
 SUN_DIRECTION = np.array([0.3, 0.9, 0.2]) / np.linalg.norm([0.3, 0.9, 0.2])
 
 
+#: Probe layout of the benchmark grids: cell centres, the layout of every figure in RESULTS.md.
+BENCH_LAYOUT = "centres"
+
+
 def bake_grid(scene_name: str, scene, quick: bool):
     """The bake benchmark's probe grid: Cornell 9^3, box_field 22^3 over its boxes (RTXGI sizes)."""
     from shprobe import ProbeGrid
 
     if scene_name == "box_field":
         n = 4 if quick else 22
-        return ProbeGrid.fit(((-100.0, 0.0, -100.0), (100.0, 12.0, 100.0)), resolution=(n, n, n))
+        return ProbeGrid.fit(((-100.0, 0.0, -100.0), (100.0, 12.0, 100.0)), resolution=(n, n, n), layout=BENCH_LAYOUT)
     n = 3 if quick else 9
-    return ProbeGrid.fit(scene, resolution=(n, n, n))
+    return ProbeGrid.fit(scene, resolution=(n, n, n), layout=BENCH_LAYOUT)
 
 
 def fibonacci_directions(count: int) -> np.ndarray:

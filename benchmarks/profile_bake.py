@@ -70,7 +70,7 @@ def main(argv=None) -> int:
             print(f"bake {ctor}, passes_per_launch={ppl}: {t * 1e3:.1f} ms, {segs} segments, "
                   f"{segs / t / 1e9:.3f} Gseg/s", flush=True)
     if args.large:
-        big = ProbeGrid.fit(scene, resolution=(args.large,) * 3)
+        big = ProbeGrid.fit(scene, resolution=(args.large,) * 3, layout="centres")  # as RESULTS.md
         for ctor in ctors:
             t, v = _timed(lambda: run(big, ctor, None), 1)
             segs = v.metadata["segments_traced"]

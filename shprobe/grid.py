@@ -31,13 +31,15 @@ WALL_INSET = 0.15
 class ProbeLayout(str, enum.Enum):
     """Where :meth:`ProbeGrid.fit` puts the probes of a box."""
 
+    WALLS = "walls"
+    """The default. The outer probes :data:`WALL_INSET` of a spacing inside the faces, the
+    rest evenly between (the spacing grows a little to fit): points near the faces are
+    interpolated, which is what a room's walls need (DDGI volumes span their room the same
+    way). In the Cornell box (1/8 spacing, order 2, the same 512 probes) it lowers the
+    median / p95 irradiance error from 7.8% / 44.5% to 5.2% / 34.7% (docs/accuracy.md)."""
     CENTRES = "centres"
     """A probe at the centre of each cell of about ``spacing``: the outer probes sit half a
     cell inside the box, so points near its faces are extrapolated from the last layer."""
-    WALLS = "walls"
-    """The outer probes :data:`WALL_INSET` of a spacing inside the faces, the rest evenly
-    between (the spacing shrinks to fit): points near the faces are interpolated, which is
-    what a room's walls need (DDGI volumes span their room the same way)."""
 
 
 def _vec3(name: str, value, *, positive: bool = False) -> np.ndarray:
@@ -109,7 +111,7 @@ class ProbeGrid:
         resolution=None,
         margin: float = 0.0,
         rotation=None,
-        layout: ProbeLayout | str = ProbeLayout.CENTRES,
+        layout: ProbeLayout | str = ProbeLayout.WALLS,
     ) -> "ProbeGrid":
         """A grid filling a scene's bounds (or ``(lo, hi)``).
 

@@ -316,7 +316,7 @@ def _markdown(result, files: list[str], command: str | None) -> str:
         f"Volume: {vol['probe_count']} probes on a {tuple(g['resolution'])} grid, spacing "
         f"{', '.join(f'{v:.4g}' for v in g['spacing'])} m, SH order {vol['order']}, "
         f"{vol['rays_per_probe']} rays per probe, {vol['bounces']} bounces, layout "
-        f"{result.settings.get('layout', 'centres')} (when baked here); "
+        f"{result.settings.get('layout', 'walls')} (when baked here); "
         f"{vol['states']['valid']} valid, {vol['states']['relocated']} relocated, {vol['states']['invalid']} invalid.",
         f"Query points: {result.points['surface']} on surfaces and {result.points['free']} in free space, "
         f"reference {result.points['spp']} paths per point (Embree path tracer). Relative error = "

@@ -130,7 +130,7 @@ class ValidateSettings:
     scene's longest extent."""
     spacing: float | None = None
     """Probe spacing of the baked volume, metres (overrides ``spacing_fraction``)."""
-    layout: ProbeLayout = ProbeLayout.CENTRES
+    layout: ProbeLayout = ProbeLayout.WALLS
     """Probe layout of the baked volumes (:class:`~shprobe.grid.ProbeLayout`, or its value)."""
     rays: int = 1024
     """Rays per probe of the baked volume."""
@@ -540,7 +540,7 @@ def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.
 
 
 def default_grid(scene, *, spacing: float | None = None, spacing_fraction: float = 1.0 / 8.0,
-                 layout: ProbeLayout | str = ProbeLayout.CENTRES) -> ProbeGrid:
+                 layout: ProbeLayout | str = ProbeLayout.WALLS) -> ProbeGrid:
     """The grid :func:`validate` bakes: :meth:`ProbeGrid.fit` of the scene's bounds with
     ``layout``, about ``spacing`` metres apart (default ``spacing_fraction`` of the scene's
     longest extent)."""

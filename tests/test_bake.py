@@ -157,7 +157,7 @@ def test_rotated_volume_with_geometry_matches_rotated_reference(cornell):
     """SH of an oriented volume live in its frame: equal to the reference's world SH turned by R^T."""
     c, s = np.cos(0.5), np.sin(0.5)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    grid = ProbeGrid.fit(cornell, resolution=(2, 2, 2), margin=-0.12, rotation=rot)
+    grid = ProbeGrid.fit(cornell, resolution=(2, 2, 2), margin=-0.12, rotation=rot, layout="centres")
     vol = bake(cornell, grid, rays_per_probe=4096, rays_per_pass=32, bounces=3, order=2, seed=6)
     pick = np.nonzero(vol.state == ProbeState.VALID)[0][:4]
     assert pick.size == 4

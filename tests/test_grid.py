@@ -31,15 +31,15 @@ def test_index_order_is_x_fastest():
 
 def test_fit_spacing_and_resolution_put_probes_at_cell_centres():
     bounds = (np.array([0.0, 0.0, 0.0]), np.array([1.0, 2.0, 3.0]))
-    g = ProbeGrid.fit(bounds, resolution=(2, 4, 6))
+    g = ProbeGrid.fit(bounds, resolution=(2, 4, 6), layout="centres")
     np.testing.assert_allclose(g.spacing, 0.5)
     p = g.positions()
     np.testing.assert_allclose(p.min(0), [0.25, 0.25, 0.25])
     np.testing.assert_allclose(p.max(0), [0.75, 1.75, 2.75])
-    g2 = ProbeGrid.fit(bounds, spacing=0.5)
+    g2 = ProbeGrid.fit(bounds, spacing=0.5, layout="centres")
     assert g2 == g
     # spacing that does not divide the extent: lattice centred in the box
-    g3 = ProbeGrid.fit(bounds, spacing=0.4)
+    g3 = ProbeGrid.fit(bounds, spacing=0.4, layout="centres")
     assert g3.resolution == (3, 5, 8)
     q = g3.positions()
     np.testing.assert_allclose(0.5 * (q.min(0) + q.max(0)), [0.5, 1.0, 1.5], atol=1e-12)
@@ -112,7 +112,7 @@ def test_fit_needs_exactly_one_of_spacing_resolution():
 
 
 def test_million_probe_grid_is_cheap():
-    g = ProbeGrid.fit((np.zeros(3), np.ones(3) * 10), resolution=(100, 100, 100))
+    g = ProbeGrid.fit((np.zeros(3), np.ones(3) * 10), resolution=(100, 100, 100), layout="centres")
     assert g.probe_count == 1_000_000
     p = g.positions(np.array([0, 999_999]))
     np.testing.assert_allclose(p, [[0.05, 0.05, 0.05], [9.95, 9.95, 9.95]])
@@ -131,6 +131,7 @@ def test_fit_walls_layout_insets_the_outer_probes():
     # evenly spaced between the insets; "walls" by value works the same
     np.testing.assert_allclose(g.spacing, (hi - lo - 2 * inset) / (np.array(g.resolution) - 1), rtol=1e-12)
     assert ProbeGrid.fit((lo, hi), spacing=0.5, layout="walls").to_dict() == g.to_dict()
+    assert ProbeGrid.fit((lo, hi), spacing=0.5).to_dict() == g.to_dict()  # the default layout
     # with a resolution, one probe on an axis sits at the centre
     one = ProbeGrid.fit((lo, hi), resolution=(1, 3, 2), layout="walls")
     p = one.positions()

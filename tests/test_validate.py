@@ -260,7 +260,8 @@ def test_wall_layout_puts_the_outer_probes_just_inside_the_bounds():
     lo, hi = scene.bounds
     s = float(np.max(hi - lo)) / 8.0
     walls = default_grid(scene, spacing_fraction=1.0 / 8.0, layout="walls")
-    centres = default_grid(scene, spacing_fraction=1.0 / 8.0)
+    centres = default_grid(scene, spacing_fraction=1.0 / 8.0, layout="centres")
+    assert default_grid(scene, spacing_fraction=1.0 / 8.0) == walls  # the default
     assert walls.resolution == centres.resolution == (8, 8, 8)
     pos = walls.positions()
     np.testing.assert_allclose(pos.min(axis=0), lo + WALL_INSET * s, rtol=1e-12)

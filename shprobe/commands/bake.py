@@ -32,9 +32,9 @@ def register(subparsers) -> None:
     grid.add_argument("--resolution", type=int, nargs=3, metavar=("X", "Y", "Z"), help="probe count per axis")
     p.add_argument("--margin", type=float, default=0.0, metavar="M",
                    help="grow (or, negative, shrink) the scene bounds by M metres before fitting (default 0)")
-    p.add_argument("--layout", choices=[m.value for m in ProbeLayout], default=ProbeLayout.CENTRES.value,
-                   help="probes at the cell centres of the bounds (default) or the outer probes just inside "
-                   "the walls ('walls': surfaces near the walls are interpolated, not extrapolated)")
+    p.add_argument("--layout", choices=[m.value for m in ProbeLayout], default=ProbeLayout.WALLS.value,
+                   help="outer probes just inside the walls (default: surfaces near the walls are "
+                   "interpolated, not extrapolated) or probes at the cell centres of the bounds")
     p.add_argument("--rays", type=int, default=256, metavar="N", help="ray budget per probe (default 256)")
     p.add_argument("--rays-per-pass", type=int, default=None, metavar="N",
                    help="rays per probe per pass (default: --rays / 8, at most 64)")

@@ -31,8 +31,8 @@ def register(subparsers) -> None:
     bake.add_argument("--order", type=int, metavar="L", help="SH order (default 2)")
     bake.add_argument("--bounces", type=int, metavar="B", help="diffuse bounces of the bakes (default 16)")
     bake.add_argument("--layout", choices=[m.value for m in ProbeLayout], default=None,
-                      help="probes at cell centres of the scene bounds (default, as `shprobe bake`) or with the "
-                      "outer probes just inside the walls")
+                      help="outer probes just inside the walls (default, as `shprobe bake`) or probes at the "
+                      "cell centres of the scene bounds")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of points, reference and bakes (default 0)")
     p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device of bakes and queries (default cpu)")
     p.add_argument("--points", type=int, metavar="N", help="query points (default 4000; --quick 400)")
