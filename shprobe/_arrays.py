@@ -65,6 +65,9 @@ def resolve_device(device: Any = None) -> wp.context.Device:
     _init()
     if device is None:
         device = "cpu"
+    if isinstance(device, str) and device.startswith("cuda") and not wp.is_cuda_available():
+        # asking Warp for a CUDA device without a driver prints native errors first
+        raise DeviceError(f"device {device!r} is not available here (no CUDA driver or GPU)")
     try:
         return wp.get_device(device)
     except Exception as exc:  # Warp raises RuntimeError/ValueError for unknown devices

@@ -89,7 +89,9 @@ __all__ = [
 
 DEFAULT_MAX_DEPTH = 64
 DEFAULT_RR_DEPTH = 4
-DEFAULT_CHUNK_SIZE = 1 << 16
+#: Paths per chunk: larger chunks spend less of numpy's time per op in Python and the GIL
+#: (Cornell, 2 threads: 2**16 -> 2**17 is 13% faster), for about 30 MB per 2**16 paths.
+DEFAULT_CHUNK_SIZE = 1 << 17
 #: Most paths per point (2**30): sample indices are hashed as 64-bit point x spp + sample.
 MAX_SPP = 1 << 30
 #: Highest SH band of :func:`sh_basis` (Sloan's polynomial forms through band 4).

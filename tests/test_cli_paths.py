@@ -77,3 +77,20 @@ def test_impossible_sizes_are_one_line(tmp_path, capsys):
     rc, err = run(capsys, "bake", "cornell_box", "--resolution", "100000", "100000", "100000", "--no-progress",
                   "-o", str(tmp_path / "v.npz"))
     assert rc == 2 and "out of memory" in err and len(err.strip().splitlines()) == 1
+
+
+def test_missing_cuda_device_is_one_line_on_stderr(tmp_path):
+    """Without a CUDA driver, ``--device cuda`` is refused before Warp prints its own native errors."""
+    import subprocess
+    import sys
+
+    import warp as wp
+
+    if wp.is_cuda_available():
+        pytest.skip("a CUDA device is present")
+    out = tmp_path / "v.npz"
+    proc = subprocess.run([sys.executable, "-m", "shprobe", "bake", "cornell_box", "--device", "cuda", "-o", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("shprobe bake: error: device 'cuda'") and not out.exists()
