@@ -100,9 +100,12 @@ def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, 
     """
     points, normals = workload(scene, point_count, rng)
     prepared = reference.prepare(scene)  # the BVH build is not what is timed
+    # at least one chunk per thread (the full sizes give exactly the default chunk)
+    chunk = min(reference.DEFAULT_CHUNK_SIZE, -(-point_count * spp // max(thread_counts)))
 
     def shade(th: int):
-        return reference.irradiance(prepared, points, normals, spp=spp, seed=1, threads=th, progress=False)
+        return reference.irradiance(prepared, points, normals, spp=spp, seed=1, threads=th, chunk_size=chunk,
+                                    progress=False)
 
     shade(1)  # warm-up
     reference._ray_log = []
@@ -157,7 +160,6 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", nargs="+", default=SCENES, help=f"built-in scenes to time (default {' '.join(SCENES)})")
     args = parser.parse_args(argv)
     repeats = args.repeats or (3 if args.quick else 5)
-    # Enough paths for at least one chunk per thread.
     point_count, spp = (256, 256) if args.quick else (512, 512)
     rng = np.random.default_rng(0)
     tables = []

@@ -447,18 +447,21 @@ def classify_kernel(
     seed: int,
     pass_index: int,
     ray_count: int,
+    grid_rotation: wp.mat33,
     directions: wp.array(dtype=wp.vec3),
     distance: wp.array(dtype=float),
     backface: wp.array(dtype=wp.int32),
 ):
     """First hits only, one thread per (active probe, ray): world ``directions``, ``distance``
-    (``RAY_FAR`` for misses) and ``backface`` (1 on a back face), for the inside test."""
+    (``RAY_FAR`` for misses) and ``backface`` (1 on a back face), for the inside test. The
+    directions are drawn in the volume's frame and turned to world, as the bake's probe rays
+    are, so a turned scene with its turned grid relocates its probes alike."""
     tid = base + wp.tid()
     slot = tid // ray_count
     ray = tid - slot * ray_count
     local_probe = slots[slot]
     probe = brick_start + local_probe
-    w = probe_ray_direction(seed, probe, pass_index, ray, ray_count)
+    w = wp.normalize(grid_rotation * probe_ray_direction(seed, probe, pass_index, ray, ray_count))
     directions[tid] = w
     hit = wp.mesh_query_ray(scene.mesh, positions[local_probe], w, RAY_FAR)
     t = RAY_FAR

@@ -78,6 +78,10 @@ def is_warp_array(x: Any) -> bool:
     return isinstance(x, wp.array)
 
 
+#: Largest magnitude of a point or direction component: its square stays finite in float32.
+FLOAT32_SAFE = 1.0e18
+
+
 def check_array(
     name: str,
     x: Any,
@@ -87,6 +91,7 @@ def check_array(
     dtype=np.float64,
     finite: bool = True,
     nonempty: bool = False,
+    bounded: bool = False,
 ) -> np.ndarray:
     """``x`` as a numpy array of ``dtype``, checked for shape and finiteness (and, with
     ``nonempty``, for at least one element).
@@ -118,12 +123,17 @@ def check_array(
     if finite and np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
         bad = int(np.count_nonzero(~np.isfinite(a)))
         raise InvalidArgumentError(name, f"holds {bad} NaN or infinite value(s)")
+    if bounded:
+        big = float(np.abs(a).max(initial=0.0))
+        if big > FLOAT32_SAFE:
+            raise InvalidArgumentError(name, f"holds a value of magnitude {big:.3g}, beyond what float32 rays and "
+                                       f"kernels can square (at most {FLOAT32_SAFE:.0e})")
     return a
 
 
 def check_directions(name: str, x: Any, *, normalize: bool = True, dtype=np.float64) -> np.ndarray:
     """``[N, 3]`` directions, finite and non-zero; unit length if ``normalize``."""
-    d = check_array(name, x, shape=(None, 3), dtype=np.float64)
+    d = check_array(name, x, shape=(None, 3), dtype=np.float64, bounded=True)
     n = np.linalg.norm(d, axis=1)
     if np.any(n < 1e-12):
         raise InvalidArgumentError(name, f"holds {int(np.count_nonzero(n < 1e-12))} zero-length vector(s)")
@@ -190,6 +200,8 @@ def cpu_thread_count(threads: int | None = None) -> int:
     if threads is None:
         env = os.environ.get("SHPROBE_THREADS")
         threads = int(env) if env else (os.cpu_count() or 1)
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
+        raise InvalidArgumentError("threads", f"must be an integer, got {threads!r}")
     if threads < 1:
         raise InvalidArgumentError("threads", f"must be at least 1, got {threads}")
     return int(threads)

@@ -454,7 +454,8 @@ class _Baker:
             dist = wp.empty(a * rays, dtype=float, device=self.device)
             back = wp.empty(a * rays, dtype=wp.int32, device=self.device)
             self._launch(kb.classify_kernel, a * rays,
-                         [self.warp_scene.data, positions, slots, start, s.seed, kb.CLASSIFY_PASS_BASE + it, rays],
+                         [self.warp_scene.data, positions, slots, start, s.seed, kb.CLASSIFY_PASS_BASE + it, rays,
+                          self.rotation],
                          [dirs, dist, back], min_chunk=256)
             # the last round only tests: a zero max offset forbids moves
             limit = max_offset if it < s.relocation_iterations else wp.vec3(-1.0, -1.0, -1.0)
@@ -595,6 +596,26 @@ def _default_brick_size(probe_count: int, device) -> int:
     return int(min(max(CPU_MIN_BRICK, -(-probe_count // 16)), CPU_MAX_BRICK))
 
 
+def _physical_memory() -> int | None:
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):  # not POSIX
+        return None
+
+
+def _check_volume_fits(probe_count: int, coeff_count: int) -> None:
+    """Refuse, before anything is written, a grid whose volume cannot fit this machine's memory."""
+    # the bake's per-probe host arrays (coefficients and errors, counters, offsets, visibility),
+    # held twice while the volume is assembled
+    per_probe = 2 * coeff_count * 3 * 4 + 8 + 1 + 12 + 4 + 4 * 2 * 4 + 8 + 4
+    need = 2 * probe_count * per_probe
+    have = _physical_memory()
+    if have is not None and need > have:
+        raise InvalidArgumentError(
+            "grid", f"has {probe_count:,} probes: their volume needs about {need / 2**30:,.1f} GiB, more than this "
+            f"machine's {have / 2**30:,.1f} GiB; use a coarser spacing")
+
+
 def bake(
     scene,
     grid: ProbeGrid,
@@ -680,6 +701,7 @@ def bake(
     }
     if resume and checkpoint is None:
         raise InvalidArgumentError("resume", "needs a checkpoint directory")
+    _check_volume_fits(n, s.coeff_count)
     ckpt, done_bricks = (None, [])
     if checkpoint is not None:
         ckpt, done_bricks = _Checkpoint.open(checkpoint, json.loads(json.dumps(manifest)), resume=resume)

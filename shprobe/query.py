@@ -25,7 +25,6 @@ the result is a Warp ``vec3`` array on that device.
 from __future__ import annotations
 
 import os
-import weakref
 from typing import Any
 
 import numpy as np
@@ -168,13 +167,23 @@ class DeviceVolume:
         return f"DeviceVolume({self.volume!r}, device={self.device})"
 
 
-_uploads: "weakref.WeakKeyDictionary[ProbeVolume, dict]" = weakref.WeakKeyDictionary()
+def _upload_cache(volume: ProbeVolume) -> dict:
+    """The volume's uploads by device, kept on the volume itself so they die with it (a cached
+    DeviceVolume refers to its volume, which a weak-keyed table would keep alive for ever)."""
+    cache = volume.__dict__.get("_device_uploads")
+    if cache is None:
+        cache = volume.__dict__["_device_uploads"] = {}
+    return cache
 
 
 def _fingerprint(volume: ProbeVolume) -> tuple:
-    # Identity of the arrays: assigning a new array re-uploads; editing one in place does not.
-    return (id(volume.grid), volume.order, id(volume.coefficients), id(volume.offsets), id(volume.state),
-            id(volume.visibility))
+    # The arrays themselves, compared by identity: assigning a new array re-uploads, editing one
+    # in place does not. Held (not their ids) so a freed array's id reused by a new one cannot match.
+    return (volume.grid, volume.order, volume.coefficients, volume.offsets, volume.state, volume.visibility)
+
+
+def _same_fingerprint(a: tuple, b: tuple) -> bool:
+    return len(a) == len(b) and all(x is y or (isinstance(x, int) and x == y) for x, y in zip(a, b))
 
 
 def as_volume(volume: Any, name: str = "volume") -> ProbeVolume | DeviceVolume:
@@ -192,10 +201,10 @@ def upload(volume: Any, device=None) -> DeviceVolume:
     dev = resolve_device(device)
     if isinstance(volume, DeviceVolume):
         return volume if volume.device == dev else upload(volume.volume, dev)
-    per_volume = _uploads.setdefault(volume, {})
+    per_volume = _upload_cache(volume)
     key = _fingerprint(volume)
     hit = per_volume.get(str(dev))
-    if hit is not None and hit[0] == key:
+    if hit is not None and _same_fingerprint(hit[0], key):
         return hit[1]
     dv = DeviceVolume(volume, dev)
     per_volume[str(dev)] = (key, dv)
@@ -236,9 +245,9 @@ def check_points(name: str, x: Any, count: int | None = None, *, nonzero: bool =
     if is_warp_array(x):
         x = x.numpy()
     a = np.asarray(x) if not isinstance(x, np.ndarray) else x
-    if a.dtype.kind == "c":
-        raise InvalidArgumentError(name, f"must be real, got dtype {a.dtype}")
-    a = check_array(name, a, shape=(None, 3))
+    if a.dtype.kind in "cb":
+        raise InvalidArgumentError(name, f"must be real numbers, got dtype {a.dtype}")
+    a = check_array(name, a, shape=(None, 3), bounded=True)
     if count is not None and a.shape[0] != count:
         raise InvalidArgumentError(name, f"must have {count} rows to match points, got {a.shape[0]}")
     if nonzero:

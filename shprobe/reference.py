@@ -981,7 +981,7 @@ def _check_pair(name_a: str, a: np.ndarray, name_b: str, b: np.ndarray) -> None:
 # Public API
 
 
-def radiance(scene: Scene | PreparedScene, origins, dirs, *, spp: int, seed: int = 0, max_depth: int = DEFAULT_MAX_DEPTH,
+def radiance(scene: Scene | PreparedScene, origins, dirs, spp: int, seed: int = 0, *, max_depth: int = DEFAULT_MAX_DEPTH,
              rr_depth: int = DEFAULT_RR_DEPTH, strategy: str | Strategy = "mis", threads: int | None = None,
              chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool | None = None) -> Estimate:
     """Radiance arriving at ``origins [N, 3]`` from direction ``-dirs`` (along rays ``origins + t dirs``).
@@ -989,7 +989,7 @@ def radiance(scene: Scene | PreparedScene, origins, dirs, *, spp: int, seed: int
     ``dirs [N, 3]`` need not be unit. Origins are used as given (no offset): keep them off
     surfaces. Returns an :class:`Estimate` with ``mean, stderr [N, 3]``.
     """
-    o = check_array("origins", origins, shape=(None, 3), nonempty=True)
+    o = check_array("origins", origins, shape=(None, 3), nonempty=True, bounded=True)
     d = check_directions("dirs", dirs)
     _check_pair("origins", o, "dirs", d)
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
@@ -1002,7 +1002,7 @@ def radiance(scene: Scene | PreparedScene, origins, dirs, *, spp: int, seed: int
     return Estimate(mean, err, spp, tracer.rays)
 
 
-def irradiance(scene: Scene | PreparedScene, points, normals, *, spp: int, seed: int = 0, max_depth: int = DEFAULT_MAX_DEPTH,
+def irradiance(scene: Scene | PreparedScene, points, normals, spp: int, seed: int = 0, *, max_depth: int = DEFAULT_MAX_DEPTH,
                rr_depth: int = DEFAULT_RR_DEPTH, strategy: str | Strategy = "mis", threads: int | None = None,
                chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool | None = None) -> Estimate:
     """Irradiance ``E = integral L(w) max(0, n.w) dw`` at ``points [N, 3]`` facing ``normals [N, 3]``.
@@ -1012,7 +1012,7 @@ def irradiance(scene: Scene | PreparedScene, points, normals, *, spp: int, seed:
     ``normals`` need not be unit). ``max_depth=1`` gives direct light only. Returns
     ``mean, stderr [N, 3]`` in W/m^2.
     """
-    x = check_array("points", points, shape=(None, 3), nonempty=True)
+    x = check_array("points", points, shape=(None, 3), nonempty=True, bounded=True)
     n = check_directions("normals", normals)
     _check_pair("points", x, "normals", n)
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
@@ -1027,7 +1027,7 @@ def irradiance(scene: Scene | PreparedScene, points, normals, *, spp: int, seed:
     return Estimate(mean, err, spp, tracer.rays)
 
 
-def glossy(scene: Scene | PreparedScene, points, normals, view_dirs, *, roughness, f0, spp: int, seed: int = 0,
+def glossy(scene: Scene | PreparedScene, points, normals, view_dirs, roughness, f0, spp: int, seed: int = 0, *,
            max_depth: int = DEFAULT_MAX_DEPTH, rr_depth: int = DEFAULT_RR_DEPTH, strategy: str | Strategy = "mis",
            threads: int | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool | None = None) -> Estimate:
     """Radiance reflected towards ``view_dirs`` by a GGX specular BRDF at ``points`` facing ``normals``.
@@ -1040,7 +1040,7 @@ def glossy(scene: Scene | PreparedScene, points, normals, view_dirs, *, roughnes
     ``n.wo <= 0`` the result is 0. Visible-normal sampling (Heitz 2018) and light sampling,
     combined by MIS. Returns ``mean, stderr [N, 3]``.
     """
-    x = check_array("points", points, shape=(None, 3), nonempty=True)
+    x = check_array("points", points, shape=(None, 3), nonempty=True, bounded=True)
     n = check_directions("normals", normals)
     wo = check_directions("view_dirs", view_dirs)
     _check_pair("points", x, "normals", n)
@@ -1116,7 +1116,7 @@ def sh_basis(dirs, order: int) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def probe_sh(scene: Scene | PreparedScene, positions, *, order: int, spp: int, seed: int = 0, max_depth: int = DEFAULT_MAX_DEPTH,
+def probe_sh(scene: Scene | PreparedScene, positions, order: int, spp: int, seed: int = 0, *, max_depth: int = DEFAULT_MAX_DEPTH,
              rr_depth: int = DEFAULT_RR_DEPTH, strategy: str | Strategy = "mis", threads: int | None = None,
              chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool | None = None) -> Estimate:
     """SH projection ``L_lm = integral L(w) Y_lm(w) dw`` of incident radiance at ``positions [P, 3]``.
@@ -1125,7 +1125,7 @@ def probe_sh(scene: Scene | PreparedScene, positions, *, order: int, spp: int, s
     direction adds ``value * Y(w)``). Returns ``mean, stderr [P, (order+1)**2, 3]``
     (``order <= 4``), with the basis of :func:`sh_basis`.
     """
-    x = check_array("positions", positions, shape=(None, 3), nonempty=True)
+    x = check_array("positions", positions, shape=(None, 3), nonempty=True, bounded=True)
     order = _check_int("order", order, 0)
     if order > MAX_SH_ORDER:
         raise InvalidArgumentError("order", f"must be at most {MAX_SH_ORDER}, got {order}")
@@ -1143,7 +1143,7 @@ def probe_sh(scene: Scene | PreparedScene, positions, *, order: int, spp: int, s
     return Estimate(mean.reshape(-1, coeffs, 3), err.reshape(-1, coeffs, 3), spp, tracer.rays)
 
 
-def render(scene: Scene | PreparedScene, camera: Camera, *, spp: int, seed: int = 0, max_depth: int = DEFAULT_MAX_DEPTH,
+def render(scene: Scene | PreparedScene, camera: Camera, spp: int, seed: int = 0, *, max_depth: int = DEFAULT_MAX_DEPTH,
            rr_depth: int = DEFAULT_RR_DEPTH, strategy: str | Strategy = "mis", threads: int | None = None,
            chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool | None = None) -> Estimate:
     """An image ``mean, stderr [height, width, 3]`` of radiance through a pinhole camera.

@@ -579,7 +579,8 @@ def rotation_matrix(R, order: int) -> np.ndarray:
     """Block-diagonal SH rotation ``[(order+1)**2, (order+1)**2]`` (float64) of a 3x3 rotation or quaternion.
 
     ``rotation_matrix(R, order) @ coeffs`` are the coefficients of ``g(w) = f(R^T w)``.
-    Built band by band with the Ivanic-Ruedenberg recurrence (with its erratum).
+    Built band by band with the Ivanic-Ruedenberg recurrence (with its erratum), in float64 on
+    the host (it has no ``device=``); :func:`rotate` applies it on a device.
     """
     order = _check_order(order)
     rot = _check_rotation(R)
@@ -724,12 +725,17 @@ def auto_window_cutoff(coeffs, *, target=WindowTarget.IRRADIANCE, directions: in
     return lo
 
 
-def window(coeffs, kind=WindowKind.LANCZOS, *, cutoff: float | None = None, target=WindowTarget.IRRADIANCE):
-    """Windowed coefficients (same shape, float64): each band scaled by the window's ``h_l``.
+def window(coeffs, kind=WindowKind.LANCZOS, *, cutoff: float | None = None, target=WindowTarget.IRRADIANCE,
+           device=None):
+    """Windowed coefficients (same shape): each band scaled by the window's ``h_l``.
 
     ``kind``: a :class:`WindowKind` or its name. ``cutoff`` (bands, default ``order + 1``)
     sets HANN and LANCZOS; AUTO chooses it with :func:`auto_window_cutoff` for ``target``.
+    A few numbers per band, so it is computed in float64 on the host: numpy in gives float64
+    numpy out; a Warp array in gives a float32 Warp array on its device (or on ``device``).
     """
+    as_warp = _wants_warp(coeffs)
+    dev = _device_for(device, coeffs) if as_warp else resolve_device(device)
     c, order, flat = _check_coeffs(coeffs)
     kind = _check_kind(kind)
     if kind is WindowKind.AUTO:
@@ -740,4 +746,7 @@ def window(coeffs, kind=WindowKind.LANCZOS, *, cutoff: float | None = None, targ
     else:
         h = window_factors(kind, order, cutoff)
     out = c * _per_coeff(h)[:, None]
-    return out[:, 0] if flat else out
+    out = out[:, 0] if flat else out
+    if as_warp:
+        return wp.array(np.ascontiguousarray(out, dtype=np.float32), dtype=wp.float32, device=dev)
+    return out

@@ -390,6 +390,13 @@ def test_bad_scene_grid_device(cornell):
         bake(cornell, grid, resume=True)
 
 
+def test_grid_beyond_memory_is_refused_before_anything_is_written(cornell, tmp_path):
+    huge = ProbeGrid(origin=(0, 0, 0), spacing=1e-4, resolution=(50_000, 50_000, 50_000))
+    with pytest.raises(InvalidArgumentError, match="GiB") as info:
+        bake(cornell, huge, checkpoint=tmp_path / "ckpt")
+    assert info.value.argument == "grid" and not (tmp_path / "ckpt").exists()
+
+
 # -- CLI -----------------------------------------------------------------------------------
 
 
@@ -517,3 +524,67 @@ def test_dilation_matches_a_loop_reference(rng):
     assert out.all()
     np.testing.assert_allclose(values, expected, rtol=1e-5, atol=1e-6)
 
+
+
+def _trilinear_weights(grid: ProbeGrid, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(probe indices [N, 8], weights [N, 8])`` of points strictly inside an axis-aligned grid."""
+    g = (points - grid.origin) / grid.spacing
+    base = np.floor(g).astype(int)
+    frac = g - base
+    nx, ny, _ = grid.resolution
+    idx, w = [], []
+    for c in range(8):
+        o = np.array([c & 1, (c >> 1) & 1, (c >> 2) & 1])
+        ijk = base + o
+        idx.append(ijk[:, 0] + nx * (ijk[:, 1] + ny * ijk[:, 2]))
+        w.append(np.prod(np.where(o == 1, frac, 1.0 - frac), axis=1))
+    return np.stack(idx, axis=1), np.stack(w, axis=1)
+
+
+def test_rotated_scene_and_volume_give_the_rotated_irradiance(cornell):
+    """Bake the Cornell box and the box turned by R (with its grid turned by R): the turned pair's
+    irradiance at (R p, R n) is the original pair's at (p, n), within the bakes' own errors.
+
+    The two bakes draw their probe rays alike in their volume frames but their paths part after
+    the first bounce, so they agree statistically, not bit for bit. The error bound holds whatever
+    the correlations: sd(sum_k a_k L_k) <= sum_k |a_k| se_k within a probe, the eight probes'
+    estimates are independent, and sd(A - B) <= sd(A) + sd(B) between the bakes.
+    """
+    from shprobe import query
+    from shprobe.scene import Scene
+
+    R = sh.rotation_from_quaternion([0.9, 0.3, -0.2, 0.25])
+    turned_scene = Scene(cornell.positions.astype(np.float64) @ R.T, cornell.indices, cornell.material_ids,
+                         cornell.materials, name="cornell turned")
+    grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3), margin=-0.1, layout="centres")
+    turned_grid = ProbeGrid(origin=R @ grid.origin, spacing=grid.spacing, resolution=grid.resolution, rotation=R)
+    options = dict(rays_per_probe=2048, rays_per_pass=64, bounces=3, order=2, seed=11)
+    vol = bake(cornell, grid, **options)
+    vol_turned = bake(turned_scene, turned_grid, **options)
+    np.testing.assert_array_equal(vol_turned.state, vol.state)
+    # coefficients: the turned volume stores them in its own frame, where they equal the original's
+    se = vol.standard_error.astype(np.float64) + vol_turned.standard_error
+    z = (vol_turned.coefficients.astype(np.float64) - vol.coefficients) / se
+    assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
+    # irradiance at points inside the lattice, trilinear blending (linear in the coefficients)
+    rng = np.random.default_rng(5)
+    n = 400
+    lo, hi = grid.origin, grid.origin + grid.spacing * (np.array(grid.resolution) - 1)
+    points = lo + (hi - lo) * rng.uniform(0.02, 0.98, size=(n, 3))
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    e = query.irradiance(vol, points, normals, validity=False, backface=False, visibility=False)
+    e_turned = query.irradiance(vol_turned, points @ R.T, normals @ R.T, validity=False, backface=False,
+                                visibility=False)
+    idx, w = _trilinear_weights(grid, points)
+    band = np.floor(np.sqrt(np.arange(9))).astype(int)  # l of flat index k = l(l+1)+m
+    lobe = np.abs(sh.cosine_lobe_factors(2)[band][None, :] * sh.eval_basis_f64(normals, 2))  # [N, 9]: |A_l Y_lm(n)|
+    sd = np.zeros((n, 3))
+    for v in (vol, vol_turned):
+        per_probe = np.einsum("nk,nckj->ncj", lobe, v.standard_error.astype(np.float64)[idx])  # [N, 8, 3]
+        sd += np.sqrt(np.einsum("nc,ncj->nj", w**2, per_probe**2))
+    z_e = (e_turned - e) / sd
+    assert np.all(np.abs(z_e) < z_limit(z_e.size)), f"max |z| = {np.abs(z_e).max():.2f} of {z_e.size}"
+    # and the check has teeth: the unturned normals in the turned volume disagree
+    wrong = query.irradiance(vol_turned, points @ R.T, normals, validity=False, backface=False, visibility=False)
+    assert np.abs((wrong - e) / sd).max() > 10

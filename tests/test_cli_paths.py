@@ -76,7 +76,8 @@ def test_tonemap_rejects_unusable_exposure(exposure):
 def test_impossible_sizes_are_one_line(tmp_path, capsys):
     rc, err = run(capsys, "bake", "cornell_box", "--resolution", "100000", "100000", "100000", "--no-progress",
                   "-o", str(tmp_path / "v.npz"))
-    assert rc == 2 and "out of memory" in err and len(err.strip().splitlines()) == 1
+    assert rc == 2 and "more than this machine's" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "v.npz.partial").exists()  # refused before the checkpoint is opened
 
 
 def test_missing_cuda_device_is_one_line_on_stderr(tmp_path):

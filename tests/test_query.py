@@ -265,6 +265,10 @@ def test_volume_file_round_trip_query(tmp_path, rng):
     (dict(points=np.array([["a", "b", "c"]] * 4)), "points"),
     (dict(points=np.zeros((4, 3), complex)), "points"),
     (dict(points=np.array([[np.nan, 0, 0]] * 4)), "points"),
+    (dict(points=np.zeros((4, 3), bool)), "points"),
+    (dict(points=np.full((4, 3), 1e39)), "points"),  # finite in float64, infinite in the float32 kernel
+    (dict(normals=np.tile([1e30, 0.0, 0.0], (4, 1))), "normals"),  # its square overflows float32
+    (dict(threads=1.5), "threads"),
     (dict(normals=np.zeros((4, 3))), "normals"),
     (dict(normals=np.ones((5, 3))), "normals"),
     (dict(normals=np.full((4, 3), np.inf)), "normals"),
@@ -329,3 +333,19 @@ def test_cpu_and_cuda_agree(rng):
     gpu = query.irradiance(vol, points, normals, view_dirs=view, device="cuda")
     # same kernel, float32 on both: differences are fused multiply-add and libm rounding
     np.testing.assert_allclose(gpu, cpu, rtol=0, atol=2e-5 * np.abs(cpu).max())
+
+
+def test_uploads_die_with_their_volume(rng):
+    """The per-device upload cache does not keep a volume (or its device arrays) alive."""
+    import gc
+    import weakref
+
+    vol = random_volume(rng)
+    first = query.upload(vol, "cpu")
+    assert query.upload(vol, "cpu") is first  # cached
+    vol.coefficients = vol.coefficients.copy()  # a new array: uploaded again
+    assert query.upload(vol, "cpu") is not first
+    alive = weakref.ref(vol)
+    del vol, first
+    gc.collect()
+    assert alive() is None

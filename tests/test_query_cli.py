@@ -51,6 +51,8 @@ def test_query_command_errors(tmp_path, rng, capsys):
     np.save(tmp_path / "nan.npy", nanpts)
     assert cli.main(base + ["--points", str(tmp_path / "nan.npy")]) == 2
     assert "NaN" in capsys.readouterr().err
+    assert cli.main(base + ["--points", str(tmp_path / "p.npy"), "--normal-bias", "nan"]) == 2
+    assert capsys.readouterr().err.strip().startswith("shprobe query: error: --normal-bias:")
     truncated = tmp_path / "trunc.npz"
     truncated.write_bytes(vpath.read_bytes()[:300])
     rc = cli.main(["query", str(truncated), "--points", str(tmp_path / "p.npy"), "--normals", str(tmp_path / "n.npy"),

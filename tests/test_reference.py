@@ -392,6 +392,9 @@ def test_cornell_box_direct_plus_indirect():
         (lambda s: reference.irradiance(s, np.zeros((1, 3)), [[0, 0, 0]], spp=4), "normals"),
         (lambda s: reference.radiance(s, np.zeros((1, 3)), [[np.inf, 0, 0]], spp=4), "dirs"),
         (lambda s: reference.radiance(s, np.zeros((1, 2)), [[1, 0, 0]], spp=4), "origins"),
+        (lambda s: reference.radiance(s, [[1e39, 0, 0]], [[1, 0, 0]], spp=4), "origins"),  # inf as a float32 ray
+        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1e300, 1e300, 0]], spp=4), "dirs"),  # norm overflows
+        (lambda s: reference.irradiance(s, np.zeros((1, 3)), [[0, 1, 0]], spp=4, threads="2"), "threads"),
         (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, strategy="nee"), "strategy"),
         (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, max_depth=0), "max_depth"),
         (lambda s: reference.glossy(s, np.zeros((1, 3)), [[0, 1, 0]], [[0, 1, 0]], roughness=0.0, f0=0.04 * np.ones(3), spp=4), "roughness"),
@@ -406,3 +409,14 @@ def test_bad_input(call, name):
     with pytest.raises(InvalidArgumentError) as info:
         call(scene)
     assert info.value.argument == name
+
+
+def test_positional_spp_and_seed():
+    """The documented call shapes: ``irradiance(scene, points, normals, spp, seed)`` and the rest."""
+    scene, _ = light_quad_scene()
+    x, n = np.zeros((2, 3)), [[0.0, 1.0, 0.0]] * 2
+    by_position = reference.irradiance(scene, x, n, 16, 3)
+    by_keyword = reference.irradiance(scene, x, n, spp=16, seed=3)
+    np.testing.assert_array_equal(by_position.mean, by_keyword.mean)
+    np.testing.assert_array_equal(reference.radiance(scene, x, n, 8, 1).mean,
+                                  reference.radiance(scene, x, n, spp=8, seed=1).mean)

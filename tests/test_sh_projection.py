@@ -180,3 +180,24 @@ def test_every_hdri_at_order_8_matches_numpy_reference(name, hdri_path):
     for lo in range(0, dirs.shape[0], 65536):  # chunks keep the float64 basis small
         ref += sh.eval_basis_f64(dirs[lo:lo + 65536], 8).T @ weighted[lo:lo + 65536]
     assert (np.abs(got - ref) / np.abs(ref).max(axis=0)).max() < 1e-4
+
+
+@pytest.mark.parametrize("half", [False, True])
+@pytest.mark.parametrize("alpha", [False, True])
+@pytest.mark.parametrize("compression", ["NO_COMPRESSION", "ZIP_COMPRESSION", "PIZ_COMPRESSION"])
+def test_exr_round_trip_half_float_rgba_and_codecs(tmp_path, rng, half, alpha, compression):
+    """read_exr gives back the RGB written, for half or float channels, with or without alpha,
+    under lossless codecs (the file written by OpenEXR itself, not by shprobe)."""
+    import OpenEXR
+
+    rgb = rng.uniform(0.0, 40.0, size=(6, 10, 3)).astype(np.float16 if half else np.float32)
+    channels = {c: np.ascontiguousarray(rgb[..., k]) for k, c in enumerate("RGB")}
+    if alpha:
+        channels["A"] = np.ones(rgb.shape[:2], rgb.dtype)
+    header = {"compression": getattr(OpenEXR, compression), "type": OpenEXR.scanlineimage}
+    path = tmp_path / "img.exr"
+    with OpenEXR.File(header, channels) as f:
+        f.write(str(path))
+    back = read_exr(path)
+    assert back.shape == (6, 10, 3) and back.dtype == np.float32
+    np.testing.assert_array_equal(back, rgb.astype(np.float32))

@@ -86,3 +86,17 @@ def test_window_rejects_bad_input():
     neg[0] = -1.0
     with pytest.raises(InvalidArgumentError, match="negative mean"):
         sh.window(neg, "auto")
+
+
+@pytest.mark.parametrize("kind", ["hann", "lanczos", "auto"])
+def test_warp_input_gives_a_warp_array_on_its_device(device, rng, kind):
+    import warp as wp
+
+    coeffs = rng.normal(size=(16, 3))
+    coeffs[0] += 4.0
+    expected = sh.window(coeffs, kind)
+    got = sh.window(wp.array(coeffs.astype(np.float32), dtype=wp.float32, device=device), kind)
+    assert isinstance(got, wp.array) and got.device == wp.get_device(device) and got.dtype == wp.float32
+    # the same float64 arithmetic on float32-rounded input
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
+    assert isinstance(sh.window(coeffs, kind, device=device), np.ndarray)  # numpy in, numpy out

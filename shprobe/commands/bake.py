@@ -89,15 +89,16 @@ def run(args) -> int:
         raise InvalidArgumentError("--resume", f"no interrupted bake to resume at {ckpt}")
 
     bar = None
-    if not args.no_progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=grid.probe_count, unit="probe", desc=f"bake {scene.name or args.scene}", dynamic_ncols=True,
-                   bar_format="{l_bar}{bar}| {n:.0f}/{total} probes [{elapsed}<{remaining}{postfix}]")
 
     def progress(p) -> None:
-        if bar is None:
+        nonlocal bar
+        if args.no_progress:
             return
+        if bar is None:  # opened with the bake's first report, so input refused up front prints one line
+            from tqdm import tqdm
+
+            bar = tqdm(total=grid.probe_count, unit="probe", desc=f"bake {scene.name or args.scene}",
+                       dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.0f}/{total} probes [{elapsed}<{remaining}{postfix}]")
         bar.n = min(float(p.probes_done), float(p.probe_count))
         rate = p.segments_traced / p.elapsed_s if p.elapsed_s > 0 else 0.0
         bar.set_postfix_str(f"{rate / 1e6:.2f} M rays/s", refresh=False)
@@ -122,6 +123,10 @@ def run(args) -> int:
             keep_checkpoint=True,
             progress=progress,
         )
+    except BaseException:
+        if bar is not None:
+            bar.leave = False  # the error line replaces it
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -67,10 +67,12 @@ def run(args) -> int:
             threads=args.threads,
         )
     except InvalidArgumentError as exc:
-        option = {"points": "--points", "normals": "--normals", "view_dirs": "--view-dirs"}.get(exc.argument)
-        if option is None:
-            raise
-        raise InvalidArgumentError(f"{option} {getattr(args, exc.argument)}", exc.problem) from None
+        files = {"points": "--points", "normals": "--normals", "view_dirs": "--view-dirs"}
+        if exc.argument in files:  # the option and the file it named
+            raise InvalidArgumentError(f"{files[exc.argument]} {getattr(args, exc.argument)}", exc.problem) from None
+        if exc.argument in ("normal_bias", "view_bias", "threads"):
+            raise InvalidArgumentError("--" + exc.argument.replace("_", "-"), exc.problem) from None
+        raise
     out = Path(args.output)
     with atomic_path(out, suffix=".npy") as tmp:
         with open(tmp, "wb") as f:

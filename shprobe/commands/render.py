@@ -68,7 +68,7 @@ def _run(args) -> int:
     if args.stderr:
         write_exr(args.stderr, est.stderr.astype(np.float32))
     if args.png:
-        write_png(args.png, image, exposure=args.exposure)
+        write_png(args.png, image, exposure=args.exposure, operator=getattr(args, "tonemap", "aces"))
     print(f"{args.output}: {camera.width}x{camera.height}, {est.spp} spp, "
           f"mean radiance {np.round(est.mean.reshape(-1, 3).mean(axis=0), 4).tolist()}")
     return 0
