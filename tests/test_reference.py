@@ -420,3 +420,23 @@ def test_positional_spp_and_seed():
     np.testing.assert_array_equal(by_position.mean, by_keyword.mean)
     np.testing.assert_array_equal(reference.radiance(scene, x, n, 8, 1).mean,
                                   reference.radiance(scene, x, n, spp=8, seed=1).mean)
+
+
+@pytest.mark.parametrize("roughness, n_dot_v", [(0.3, 0.9), (0.6, 0.5), (0.9, 0.2)])
+def test_glossy_under_a_constant_sky_equals_the_shading_dfg(roughness, n_dot_v):
+    """Two implementations of the same GGX / Smith / Schlick BRDF that share no code: the reference's
+    glossy estimate under a constant sky L is L (F0 A + B), with (A, B) from the shading side's float64
+    integration of its DFG table. The allowance for that quadrature is its change from 512^2 to 1024^2."""
+    from shprobe.shade import dfg_table_f64
+
+    sky = np.array([1.0, 2.0, 0.5])
+    f0 = np.array([0.04, 0.5, 1.0])
+    fine = dfg_table_f64([n_dot_v], [roughness], resolution=1024)[0]
+    coarse = dfg_table_f64([n_dot_v], [roughness], resolution=512)[0]
+    expected = sky * (f0 * fine[0] + fine[1])
+    quadrature = sky * (f0 * abs(fine[0] - coarse[0]) + abs(fine[1] - coarse[1]))
+    view = [[np.sqrt(1.0 - n_dot_v**2), n_dot_v, 0.0]]
+    g = reference.glossy(empty_scene(environment=constant_sky(sky)), np.zeros((1, 3)), [[0.0, 1.0, 0.0]], view,
+                         roughness=roughness, f0=f0, spp=1 << 15, seed=21)
+    err = np.abs(g.mean[0] - expected)
+    assert np.all(err <= Z * g.stderr[0] + quadrature), f"z = {(err - quadrature) / g.stderr[0]}"

@@ -195,3 +195,26 @@ def test_probe_lattice_walk_matches_testing_every_probe(rng):
         brute = render(scene, vol, cam, mode="probes", probe_radius=0.1, probe_walk=False)
         np.testing.assert_array_equal(walk, brute)
         assert not np.array_equal(brute, render(scene, vol, cam, mode="full"))  # spheres are in view
+
+
+def test_render_through_the_cli_for_every_mode(tmp_path, rng, capsys):
+    """``shprobe render SCENE VOLUME --mode M`` end to end (the installed CLI's own parser), each mode."""
+    from shprobe import cli
+
+    vol = random_volume(rng, resolution=(3, 3, 3), spacing=0.2, origin=(0.08, 0.08, 0.08), invalid_fraction=0.2)
+    path = vol.save(tmp_path / "vol.npz")
+    camera = ["--camera", "0.278", "0.273", "-0.8", "0.278", "0.273", "0.28", "39.3", "--size", "16", "12"]
+    cam = Camera(eye=(0.278, 0.273, -0.8), target=(0.278, 0.273, 0.28), fov_y=39.3, width=16, height=12)
+    for mode in ("diffuse", "glossy", "full", "irradiance", "validity", "probes"):
+        out, png = tmp_path / f"{mode}.exr", tmp_path / f"{mode}.png"
+        rc = cli.main(["render", "cornell_box", str(path), "--mode", mode, *camera, "-o", str(out), "--png", str(png)])
+        assert rc == 0, capsys.readouterr().err
+        np.testing.assert_allclose(read_exr(out), render(scenes.load("cornell_box"), vol, cam, mode=mode), rtol=1e-6,
+                                   atol=1e-7)
+        assert png.stat().st_size > 0
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as info:  # argparse's refusal, one line (see shprobe.cli._Parser)
+        cli.main(["render", "cornell_box", str(path), "--mode", "sepia", *camera, "-o", str(tmp_path / "x.exr")])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "--mode" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.exr").exists()
