@@ -440,3 +440,52 @@ def test_glossy_under_a_constant_sky_equals_the_shading_dfg(roughness, n_dot_v):
                          roughness=roughness, f0=f0, spp=1 << 15, seed=21)
     err = np.abs(g.mean[0] - expected)
     assert np.all(err <= Z * g.stderr[0] + quadrature), f"z = {(err - quadrature) / g.stderr[0]}"
+
+
+class _FiniteRaysOnly:
+    """Stands in front of an EmbreeScene and refuses any ray with a non-finite origin, direction or length."""
+
+    def __init__(self, embree):
+        self.embree, self.calls = embree, 0
+
+    def run(self, origins, directions, dists=None, **kwargs):
+        self.calls += 1
+        for name, a in (("origins", origins), ("directions", directions), ("dists", dists)):
+            if a is not None:
+                assert np.all(np.isfinite(a)), f"a non-finite {name} reached Embree"
+        assert np.all(np.abs(directions).max(axis=1) > 0), "a zero direction reached Embree"
+        if dists is None:
+            return self.embree.run(origins, directions, **kwargs)
+        return self.embree.run(origins, directions, dists=dists, **kwargs)
+
+
+@pytest.mark.parametrize("name", ["cornell_box", "courtyard", "two_rooms"])
+def test_embree_never_sees_a_non_finite_ray(name):
+    """Edge inputs (points on vertices and edges, grazing normals and views, rough and near-mirror GGX,
+    a wide camera): every ray the reference hands to Embree is finite, and so is every estimate."""
+    from shprobe.camera import Camera
+
+    scene = builtin(name)
+    if scene is None:
+        pytest.skip(f"no built-in scene {name}")
+    prepared = reference.prepare(scene)
+    guard = _FiniteRaysOnly(prepared.embree)
+    prepared.embree = guard
+    rng = np.random.default_rng(4)
+    tri = scene.positions.astype(np.float64)[scene.indices]
+    vertices = tri[:8, 0]
+    edges = 0.5 * (tri[:8, 0] + tri[:8, 1])
+    points = np.concatenate([vertices, edges, rng.uniform(*scene.bounds, size=(8, 3))])
+    normals = np.concatenate([scene.triangle_normals[:8], scene.triangle_normals[:8], rng.normal(size=(8, 3))])
+    grazing = np.cross(normals, [0.0, 0.0, 1.0]) + np.cross(normals, [1.0, 0.0, 0.0])
+    grazing += 1e-7 * normals  # a hair above the surface
+    for est in (reference.irradiance(prepared, points, normals, 16, 1),
+                reference.irradiance(prepared, points, grazing, 16, 2),
+                reference.glossy(prepared, points, normals, grazing, 1e-3, (0.9, 0.9, 0.9), 16, 3),
+                reference.glossy(prepared, points, normals, normals, 1.0, (0.04, 0.04, 0.04), 16, 4),
+                reference.probe_sh(prepared, points, 2, 16, 5)):
+        assert np.all(np.isfinite(est.mean)) and np.all(np.isfinite(est.stderr))
+    lo, hi = scene.bounds
+    cam = Camera(eye=tuple(0.5 * (lo + hi)), target=tuple(hi), fov_y=170.0, width=12, height=8)
+    img = reference.render(prepared, cam, 4, 6)
+    assert np.all(np.isfinite(img.mean)) and guard.calls > 0
