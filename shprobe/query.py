@@ -183,7 +183,7 @@ def _fingerprint(volume: ProbeVolume) -> tuple:
 
 
 def _same_fingerprint(a: tuple, b: tuple) -> bool:
-    return len(a) == len(b) and all(x is y or (isinstance(x, int) and x == y) for x, y in zip(a, b))
+    return len(a) == len(b) and all(x is y or (isinstance(x, (int, np.integer)) and x == y) for x, y in zip(a, b))
 
 
 def as_volume(volume: Any, name: str = "volume") -> ProbeVolume | DeviceVolume:
