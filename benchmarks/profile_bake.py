@@ -20,10 +20,10 @@ import time
 import warp as wp
 
 try:
-    from .bench_trace import bake_grid
+    from .bench_trace import BENCH_LAYOUT, bake_grid
     from ._common import load_scene
 except ImportError:  # pragma: no cover - run as a script
-    from bench_trace import bake_grid
+    from bench_trace import BENCH_LAYOUT, bake_grid
     from _common import load_scene
 
 from shprobe import ProbeGrid
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
             print(f"bake {ctor}, passes_per_launch={ppl}: {t * 1e3:.1f} ms, {segs} segments, "
                   f"{segs / t / 1e9:.3f} Gseg/s", flush=True)
     if args.large:
-        big = ProbeGrid.fit(scene, resolution=(args.large,) * 3, layout="centres")  # as RESULTS.md
+        big = ProbeGrid.fit(scene, resolution=(args.large,) * 3, layout=BENCH_LAYOUT)
         for ctor in ctors:
             t, v = _timed(lambda: run(big, ctor, None), 1)
             segs = v.metadata["segments_traced"]

@@ -97,6 +97,8 @@ def check_array(
     ``nonempty``, for at least one element).
 
     ``shape`` entries that are ``None`` match any size. Warp arrays are copied to the host.
+    ``bounded`` also refuses magnitudes above :data:`FLOAT32_SAFE` (points and rays that
+    float32 kernels square).
     """
     if is_warp_array(x):
         x = x.numpy()
@@ -133,8 +135,11 @@ def check_array(
 
 def check_directions(name: str, x: Any, *, normalize: bool = True, dtype=np.float64) -> np.ndarray:
     """``[N, 3]`` directions, finite and non-zero; unit length if ``normalize``."""
-    d = check_array(name, x, shape=(None, 3), dtype=np.float64, bounded=True)
+    d = check_array(name, x, shape=(None, 3), dtype=np.float64)
     n = np.linalg.norm(d, axis=1)
+    if not np.all(np.isfinite(n)):  # finite rows whose square overflows: scale by the largest component first
+        big = np.abs(d).max(axis=1)
+        n = big * np.linalg.norm(d / np.where(big > 0.0, big, 1.0)[:, None], axis=1)
     if np.any(n < 1e-12):
         raise InvalidArgumentError(name, f"holds {int(np.count_nonzero(n < 1e-12))} zero-length vector(s)")
     if normalize:

@@ -607,7 +607,7 @@ def _check_volume_fits(probe_count: int, coeff_count: int) -> None:
     """Refuse, before anything is written, a grid whose volume cannot fit this machine's memory."""
     # the bake's per-probe host arrays (coefficients and errors, counters, offsets, visibility),
     # held twice while the volume is assembled
-    per_probe = 2 * coeff_count * 3 * 4 + 8 + 1 + 12 + 4 + 4 * 2 * 4 + 8 + 4
+    per_probe = 2 * coeff_count * 3 * 4 + 8 + 1 + 12 + 4 + cv.coeff_count(VISIBILITY_ORDER) * 2 * 4 + 8 + 4
     need = 2 * probe_count * per_probe
     have = _physical_memory()
     if have is not None and need > have:

@@ -125,7 +125,9 @@ class ProbeGrid:
         * ``WALLS``: ``max(2, ceil(extent / spacing))`` probes per axis (or ``resolution``),
           the outer ones :data:`WALL_INSET` of ``spacing`` (at most a quarter of the extent)
           inside the faces; with ``resolution`` the inset is taken of ``extent / n``. An axis
-          of one probe puts it at the centre.
+          of one probe puts it at the centre, and so does an axis thinner than ``spacing``
+          (two layers millimetres apart would shrink the biases and clearances that scale
+          with the smallest spacing).
         """
         try:
             layout = ProbeLayout(layout)
@@ -153,7 +155,7 @@ class ProbeGrid:
             s = _vec3("spacing", spacing, positive=True)
             res = np.maximum(1, np.ceil(extent / s - 1e-9)).astype(int)
             if layout is ProbeLayout.WALLS:
-                res = np.maximum(res, 2)
+                res = np.where(extent >= s * (1.0 - 1e-9), np.maximum(res, 2), res)
         else:
             res = np.asarray(_resolution(resolution))
             s = extent / res

@@ -285,11 +285,18 @@ def _stats_row(name: str, st) -> str:
 _STATS_HEADER = ("| | points | median | mean | p90 | p95 | max | bias | noise alone | noise share |\n"
                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
 
+def _fix(part: str, result) -> str:
+    fix = _FIXES[part]
+    if part == "interpolation" and result.settings.get("layout") == "centres":
+        fix += (", and put the outer probes just inside the walls rather than half a cell away (the default "
+                "`--layout walls`)")
+    return fix
+
+
 _FIXES = {
     "sh_truncation": "raise the SH order (see the encodings table) or window the coefficients",
-    "interpolation": "place probes closer together (see the spacing convergence), put the outer probes just "
-                     "inside the walls rather than half a cell away (`shprobe validate --layout walls` measures it), "
-                     "and add probes where the light changes fastest (near emitters and shadow edges)",
+    "interpolation": "place probes closer together (see the spacing convergence) and add probes where the light "
+                     "changes fastest (near emitters and shadow edges)",
     "bake_noise": "trace more rays per probe (see the rays convergence)",
     "bake_bias": "raise the bake's bounce limit (bake --bounces)",
     "reference_noise": "raise the reference's samples per point (--spp): the measurement, not the volume, is short",
@@ -352,7 +359,7 @@ def _markdown(result, files: list[str], command: str | None) -> str:
         if irr_missed and top is not None:
             lines.append(
                 f"- Irradiance: the largest part of the squared error is **{_NAMES[top]}** "
-                f"({_pct(a.share.get(top), 0)} of it; see 'Where the error comes from'). Fix: {_FIXES[top]}.")
+                f"({_pct(a.share.get(top), 0)} of it; see 'Where the error comes from'). Fix: {_fix(top, result)}.")
             best_enc = min(result.encodings or [], key=lambda e: e["stats"].p95, default=None)
             if best_enc is not None:
                 lines.append(f"  The best encoding measured here is {best_enc['name']} (median "

@@ -732,10 +732,11 @@ def window(coeffs, kind=WindowKind.LANCZOS, *, cutoff: float | None = None, targ
     ``kind``: a :class:`WindowKind` or its name. ``cutoff`` (bands, default ``order + 1``)
     sets HANN and LANCZOS; AUTO chooses it with :func:`auto_window_cutoff` for ``target``.
     A few numbers per band, so it is computed in float64 on the host: numpy in gives float64
-    numpy out; a Warp array in gives a float32 Warp array on its device (or on ``device``).
+    numpy out (``device`` unused); a Warp array in gives a float32 Warp array on its device
+    (or on ``device``).
     """
     as_warp = _wants_warp(coeffs)
-    dev = _device_for(device, coeffs) if as_warp else resolve_device(device)
+    dev = _device_for(device, coeffs) if as_warp else None  # numpy in: no device is touched
     c, order, flat = _check_coeffs(coeffs)
     kind = _check_kind(kind)
     if kind is WindowKind.AUTO:

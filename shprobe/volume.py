@@ -176,6 +176,13 @@ class ProbeVolume:
     metadata: dict = field(default_factory=dict)
     """Extra information (versions, timings) kept in the file."""
 
+    def __getstate__(self) -> dict:
+        # device uploads (shprobe.query keeps them on the volume) are neither picklable nor
+        # shared with copies: a copy or an unpickled volume uploads afresh
+        state = dict(self.__dict__)
+        state.pop("_device_uploads", None)
+        return state
+
     def __post_init__(self):
         n = self.grid.probe_count
         nc = cv.coeff_count(self.order)

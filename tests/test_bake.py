@@ -525,7 +525,6 @@ def test_dilation_matches_a_loop_reference(rng):
     np.testing.assert_allclose(values, expected, rtol=1e-5, atol=1e-6)
 
 
-
 def _trilinear_weights(grid: ProbeGrid, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(probe indices [N, 8], weights [N, 8])`` of points strictly inside an axis-aligned grid."""
     g = (points - grid.origin) / grid.spacing

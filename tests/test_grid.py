@@ -132,6 +132,10 @@ def test_fit_walls_layout_insets_the_outer_probes():
     np.testing.assert_allclose(g.spacing, (hi - lo - 2 * inset) / (np.array(g.resolution) - 1), rtol=1e-12)
     assert ProbeGrid.fit((lo, hi), spacing=0.5, layout="walls").to_dict() == g.to_dict()
     assert ProbeGrid.fit((lo, hi), spacing=0.5).to_dict() == g.to_dict()  # the default layout
+    # an axis thinner than the spacing gets one probe, at its centre
+    slab = ProbeGrid.fit((np.zeros(3), np.array([4.0, 0.01, 4.0])), spacing=0.5)
+    assert slab.resolution == (8, 1, 8)
+    np.testing.assert_allclose(slab.positions()[:, 1], 0.005, atol=1e-12)
     # with a resolution, one probe on an axis sits at the centre
     one = ProbeGrid.fit((lo, hi), resolution=(1, 3, 2), layout="walls")
     p = one.positions()

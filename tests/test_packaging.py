@@ -67,7 +67,6 @@ def _pip(*args: str, cwd: Path) -> None:
                    capture_output=True, text=True, timeout=600)
 
 
-
 @pytest.mark.slow
 def test_wheel_holds_only_the_shprobe_package(tmp_path):
     """``pip install .`` installs this wheel: everything lies under shprobe/ (kernels/ as shprobe/kernels/)."""

@@ -345,6 +345,13 @@ def test_uploads_die_with_their_volume(rng):
     assert query.upload(vol, "cpu") is first  # cached
     vol.coefficients = vol.coefficients.copy()  # a new array: uploaded again
     assert query.upload(vol, "cpu") is not first
+    # a queried volume still pickles and copies; the copies upload afresh
+    import copy
+    import pickle
+
+    for other in (pickle.loads(pickle.dumps(vol)), copy.deepcopy(vol), copy.copy(vol)):
+        np.testing.assert_array_equal(other.coefficients, vol.coefficients)
+        assert query.upload(other, "cpu") is not query.upload(vol, "cpu")
     alive = weakref.ref(vol)
     del vol, first
     gc.collect()

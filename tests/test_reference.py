@@ -393,7 +393,6 @@ def test_cornell_box_direct_plus_indirect():
         (lambda s: reference.radiance(s, np.zeros((1, 3)), [[np.inf, 0, 0]], spp=4), "dirs"),
         (lambda s: reference.radiance(s, np.zeros((1, 2)), [[1, 0, 0]], spp=4), "origins"),
         (lambda s: reference.radiance(s, [[1e39, 0, 0]], [[1, 0, 0]], spp=4), "origins"),  # inf as a float32 ray
-        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1e300, 1e300, 0]], spp=4), "dirs"),  # norm overflows
         (lambda s: reference.irradiance(s, np.zeros((1, 3)), [[0, 1, 0]], spp=4, threads="2"), "threads"),
         (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, strategy="nee"), "strategy"),
         (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, max_depth=0), "max_depth"),
@@ -420,6 +419,20 @@ def test_positional_spp_and_seed():
     np.testing.assert_array_equal(by_position.mean, by_keyword.mean)
     np.testing.assert_array_equal(reference.radiance(scene, x, n, 8, 1).mean,
                                   reference.radiance(scene, x, n, spp=8, seed=1).mean)
+    v = [[0.3, 1.0, 0.0]] * 2
+    np.testing.assert_array_equal(reference.glossy(scene, x, n, v, 0.5, (0.1, 0.2, 0.3), 8, 2).mean,
+                                  reference.glossy(scene, x, n, v, roughness=0.5, f0=(0.1, 0.2, 0.3), spp=8, seed=2).mean)
+    np.testing.assert_array_equal(reference.probe_sh(scene, x, 1, 8, 4).mean,
+                                  reference.probe_sh(scene, x, order=1, spp=8, seed=4).mean)
+
+
+def test_huge_finite_directions_are_normalised_not_zeroed():
+    """A direction whose squared length overflows float64 is still a direction (scaled before its norm)."""
+    scene, _ = light_quad_scene()
+    x = np.zeros((1, 3))
+    huge = reference.radiance(scene, x, [[1e300, 1e300, 0.0]], 8, 1)
+    unit = reference.radiance(scene, x, [[1.0, 1.0, 0.0]], 8, 1)
+    np.testing.assert_array_equal(huge.mean, unit.mean)
 
 
 @pytest.mark.parametrize("roughness, n_dot_v", [(0.3, 0.9), (0.6, 0.5), (0.9, 0.2)])

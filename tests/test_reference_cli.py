@@ -43,6 +43,21 @@ def test_render_command_writes_exr(tmp_path):
     np.testing.assert_allclose(stderr, api.stderr.astype(np.float32))
 
 
+@pytest.mark.parametrize("operator", ["clamp", "reinhard", "aces"])
+def test_reference_render_png_uses_the_tone_mapping_asked_for(tmp_path, operator):
+    from PIL import Image
+
+    from shprobe.imageio import read_exr, tonemap
+
+    out, png = tmp_path / "ref.exr", tmp_path / "ref.png"
+    rc = main(["render", "cornell_box", "--reference", "--camera", "0.278", "0.273", "-0.8", "0.278", "0.273", "0.28",
+               "39.3", "--size", "6", "4", "--spp", "8", "-o", str(out), "--png", str(png), "--exposure", "1",
+               "--tonemap", operator, "--no-progress"])
+    assert rc == 0
+    expected = np.round(tonemap(read_exr(out), exposure=1.0, operator=operator) * 255.0).astype(np.uint8)
+    np.testing.assert_array_equal(np.asarray(Image.open(png).convert("RGB")), expected)
+
+
 @pytest.mark.parametrize(
     "argv,message",
     [

@@ -199,7 +199,10 @@ def test_probe_lattice_walk_matches_testing_every_probe(rng):
 
 def test_render_through_the_cli_for_every_mode(tmp_path, rng, capsys):
     """``shprobe render SCENE VOLUME --mode M`` end to end (the installed CLI's own parser), each mode."""
+    from PIL import Image
+
     from shprobe import cli
+    from shprobe.imageio import tonemap
 
     vol = random_volume(rng, resolution=(3, 3, 3), spacing=0.2, origin=(0.08, 0.08, 0.08), invalid_fraction=0.2)
     path = vol.save(tmp_path / "vol.npz")
@@ -209,9 +212,10 @@ def test_render_through_the_cli_for_every_mode(tmp_path, rng, capsys):
         out, png = tmp_path / f"{mode}.exr", tmp_path / f"{mode}.png"
         rc = cli.main(["render", "cornell_box", str(path), "--mode", mode, *camera, "-o", str(out), "--png", str(png)])
         assert rc == 0, capsys.readouterr().err
-        np.testing.assert_allclose(read_exr(out), render(scenes.load("cornell_box"), vol, cam, mode=mode), rtol=1e-6,
-                                   atol=1e-7)
-        assert png.stat().st_size > 0
+        image = read_exr(out)
+        np.testing.assert_allclose(image, render(scenes.load("cornell_box"), vol, cam, mode=mode), rtol=1e-6, atol=1e-7)
+        expected = np.round(tonemap(image) * 255.0).astype(np.uint8)  # the default operator and exposure
+        np.testing.assert_array_equal(np.asarray(Image.open(png).convert("RGB")), expected)
     capsys.readouterr()
     with pytest.raises(SystemExit) as info:  # argparse's refusal, one line (see shprobe.cli._Parser)
         cli.main(["render", "cornell_box", str(path), "--mode", "sepia", *camera, "-o", str(tmp_path / "x.exr")])
