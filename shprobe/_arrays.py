@@ -136,7 +136,8 @@ def check_array(
 def check_directions(name: str, x: Any, *, normalize: bool = True, dtype=np.float64) -> np.ndarray:
     """``[N, 3]`` directions, finite and non-zero; unit length if ``normalize``."""
     d = check_array(name, x, shape=(None, 3), dtype=np.float64)
-    n = np.linalg.norm(d, axis=1)
+    with np.errstate(over="ignore"):  # an overflowing row is handled just below
+        n = np.linalg.norm(d, axis=1)
     if not np.all(np.isfinite(n)):  # finite rows whose square overflows: scale by the largest component first
         big = np.abs(d).max(axis=1)
         n = big * np.linalg.norm(d / np.where(big > 0.0, big, 1.0)[:, None], axis=1)
