@@ -35,6 +35,11 @@ from shprobe import ProbeGrid, bake
 from shprobe._arrays import launch_split, resolve_device
 from shprobe.scenes import load
 
+try:
+    from .bench_trace import BENCH_LAYOUT
+except ImportError:  # pragma: no cover - run as a script
+    from bench_trace import BENCH_LAYOUT
+
 SCENES = ["cornell_box", "box_field"]
 
 
@@ -51,7 +56,7 @@ def _median(fn, repeats: int) -> float:
 def grid_for(scene, name: str, quick: bool) -> ProbeGrid:
     if name == "cornell_box":
         n = 6 if quick else 8
-        return ProbeGrid.fit(scene, resolution=(n, n, n), layout="centres")  # as the recorded figures
+        return ProbeGrid.fit(scene, resolution=(n, n, n), layout=BENCH_LAYOUT)
     # box_field: a block of the field, 1.5 m and 4.5 m above the ground
     n = 8 if quick else 16
     return ProbeGrid(origin=(-24.0, 1.5, -24.0), spacing=(48.0 / (n - 1), 3.0, 48.0 / (n - 1)), resolution=(n, 2, n))

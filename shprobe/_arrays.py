@@ -108,6 +108,8 @@ def check_array(
         raise InvalidArgumentError(name, f"not array-like ({exc})") from None
     if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
         raise InvalidArgumentError(name, f"must be numeric, got dtype {a.dtype}")
+    if a.dtype.kind in "bc" and np.dtype(dtype).kind not in "bc":  # no silent True -> 1.0 or dropped imaginary parts
+        raise InvalidArgumentError(name, f"must be real numbers, got dtype {a.dtype}")
     if shape is not None:
         ndim = len(shape)
     if ndim is not None and a.ndim != ndim:

@@ -603,11 +603,25 @@ def _physical_memory() -> int | None:
         return None
 
 
+def _result_layout(coeff_count: int) -> dict[str, tuple[tuple[int, ...], type]]:
+    """The bake's per-probe host arrays: name -> (shape after the probe axis, dtype)."""
+    return {
+        "coefficients": ((coeff_count, 3), np.float32),
+        "standard_error": ((coeff_count, 3), np.float32),
+        "sample_count": ((), np.int64),
+        "state": ((), np.uint8),
+        "offsets": ((3,), np.float32),
+        "backface_fraction": ((), np.float32),
+        "visibility": ((cv.coeff_count(VISIBILITY_ORDER), 2), np.float32),
+        "segments": ((), np.int64),
+        "passes": ((), np.int32),
+    }
+
+
 def _check_volume_fits(probe_count: int, coeff_count: int) -> None:
     """Refuse, before anything is written, a grid whose volume cannot fit this machine's memory."""
-    # the bake's per-probe host arrays (coefficients and errors, counters, offsets, visibility),
-    # held twice while the volume is assembled
-    per_probe = 2 * coeff_count * 3 * 4 + 8 + 1 + 12 + 4 + cv.coeff_count(VISIBILITY_ORDER) * 2 * 4 + 8 + 4
+    # the bake's per-probe host arrays, held twice while the volume is assembled
+    per_probe = sum(int(np.prod(tail)) * np.dtype(dtype).itemsize for tail, dtype in _result_layout(coeff_count).values())
     need = 2 * probe_count * per_probe
     have = _physical_memory()
     if have is not None and need > have:
@@ -711,17 +725,7 @@ def bake(
     baker.live_stats = progress is not None
     baker.max_passes_per_launch = None if passes_per_launch is None else int(passes_per_launch)
     nc = s.coeff_count
-    out = {
-        "coefficients": np.zeros((n, nc, 3), np.float32),
-        "standard_error": np.zeros((n, nc, 3), np.float32),
-        "sample_count": np.zeros(n, np.int64),
-        "state": np.zeros(n, np.uint8),
-        "offsets": np.zeros((n, 3), np.float32),
-        "backface_fraction": np.zeros(n, np.float32),
-        "visibility": np.zeros((n, cv.coeff_count(VISIBILITY_ORDER), 2), np.float32),
-        "segments": np.zeros(n, np.int64),
-        "passes": np.zeros(n, np.int32),
-    }
+    out = {name: np.zeros((n, *tail), dtype) for name, (tail, dtype) in _result_layout(nc).items()}
     done = np.zeros(n, dtype=bool)
     for start, stop, arrays in done_bricks:
         if stop > n or start < 0 or stop <= start:

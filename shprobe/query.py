@@ -242,12 +242,7 @@ def default_biases(volume, normal_bias, view_bias, *, visibility: bool, has_view
 
 def check_points(name: str, x: Any, count: int | None = None, *, nonzero: bool = False) -> np.ndarray:
     """``[N, 3]`` real, finite float64 (a host copy of a Warp array); ``nonzero`` refuses zero rows."""
-    if is_warp_array(x):
-        x = x.numpy()
-    a = np.asarray(x) if not isinstance(x, np.ndarray) else x
-    if a.dtype.kind in "cb":
-        raise InvalidArgumentError(name, f"must be real numbers, got dtype {a.dtype}")
-    a = check_array(name, a, shape=(None, 3), bounded=True)
+    a = check_array(name, x, shape=(None, 3), bounded=True)  # a Warp array is copied to the host there
     if count is not None and a.shape[0] != count:
         raise InvalidArgumentError(name, f"must have {count} rows to match points, got {a.shape[0]}")
     if nonzero:

@@ -285,13 +285,6 @@ def _stats_row(name: str, st) -> str:
 _STATS_HEADER = ("| | points | median | mean | p90 | p95 | max | bias | noise alone | noise share |\n"
                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
 
-def _fix(part: str, result) -> str:
-    fix = _FIXES[part]
-    if part == "interpolation" and result.settings.get("layout") == "centres":
-        fix += (", and put the outer probes just inside the walls rather than half a cell away (the default "
-                "`--layout walls`)")
-    return fix
-
 
 _FIXES = {
     "sh_truncation": "raise the SH order (see the encodings table) or window the coefficients",
@@ -301,6 +294,14 @@ _FIXES = {
     "bake_bias": "raise the bake's bounce limit (bake --bounces)",
     "reference_noise": "raise the reference's samples per point (--spp): the measurement, not the volume, is short",
 }
+
+
+def _fix(part: str, result) -> str:
+    fix = _FIXES[part]
+    if part == "interpolation" and result.settings["layout"] == "centres":
+        fix += (", and put the outer probes just inside the walls rather than half a cell away (the default "
+                "`--layout walls`)")
+    return fix
 
 _NAMES = {
     "reference_noise": "reference noise",
@@ -323,7 +324,7 @@ def _markdown(result, files: list[str], command: str | None) -> str:
         f"Volume: {vol['probe_count']} probes on a {tuple(g['resolution'])} grid, spacing "
         f"{', '.join(f'{v:.4g}' for v in g['spacing'])} m, SH order {vol['order']}, "
         f"{vol['rays_per_probe']} rays per probe, {vol['bounces']} bounces, layout "
-        f"{result.settings.get('layout', 'walls')} (when baked here); "
+        f"{result.settings['layout']} (when baked here); "
         f"{vol['states']['valid']} valid, {vol['states']['relocated']} relocated, {vol['states']['invalid']} invalid.",
         f"Query points: {result.points['surface']} on surfaces and {result.points['free']} in free space, "
         f"reference {result.points['spp']} paths per point (Embree path tracer). Relative error = "
