@@ -7,7 +7,10 @@ or on CUDA (``--device cuda``), and the float64 numpy reference
 view directions). Each figure is the median of repeats after a warm-up call (compilation
 excluded). Warp inputs are float32 device arrays, so the figures are the kernel, its
 launch and the output allocation, not host copies. The volume is order 2 on a 16^3 grid
-with random coefficients, states and distance moments; the points fill it uniformly.
+with random coefficients, states and distance moments; the points fill it uniformly, in
+two orders: ``random`` (every thread's eight probes unrelated to its neighbours': the worst
+case for caches and GPU gathers) and ``spatial`` (the same points sorted by the Morton code
+of their lattice cell, as coherent as the pixels of a frame's G-buffer or a mesh's vertices).
 
     python benchmarks/bench_query.py [--quick] [--device cpu|cuda] [--points N] [--json PATH]
 """
@@ -69,6 +72,20 @@ def make_volume(rng, resolution: int = 16, order: int = 2) -> ProbeVolume:
                        visibility=vis, visibility_max_distance=2.0)
 
 
+#: Point orders timed (see the module docstring).
+ORDERS = ("random", "spatial")
+
+
+def spatial_order(vol: ProbeVolume, points: np.ndarray) -> np.ndarray:
+    """Indices sorting ``points [N, 3]`` by the Morton code of their lattice cell (ties keep their order)."""
+    cell = np.clip(np.floor(vol.grid.world_to_grid(points)), 0, 1023).astype(np.uint64)
+    code = np.zeros(points.shape[0], np.uint64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((cell[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    return np.argsort(code, kind="stable")
+
+
 def numpy_reference(vol, points, normals, view, options, chunk: int = 50_000):
     for lo in range(0, points.shape[0], chunk):
         hi = lo + chunk
@@ -88,9 +105,11 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     view = rng.normal(size=(count, 3))
     view /= np.linalg.norm(view, axis=1, keepdims=True)
-    p_w = wp.array(points.astype(np.float32), dtype=wp.vec3, device=dev)
-    n_w = wp.array(normals.astype(np.float32), dtype=wp.vec3, device=dev)
-    v_w = wp.array(view.astype(np.float32), dtype=wp.vec3, device=dev)
+    sets = {}
+    for order in ORDERS:
+        perm = spatial_order(vol, points) if order == "spatial" else slice(None)
+        sets[order] = [wp.array(a[perm].astype(np.float32), dtype=wp.vec3, device=dev) for a in (points, normals, view)]
+    p_w, n_w, v_w = sets["random"]
     dv = query.upload(vol, dev)
     threads = [None] if dev.is_cuda else sorted({1, os.cpu_count() or 1})
     out = wp.empty(count, dtype=wp.vec3, device=dev)
@@ -100,18 +119,18 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
         vd = view[:m] if name == "ddgi" else None
         t = median_time(lambda: numpy_reference(vol, points[:m], normals[:m], vd, options), max(1, repeats // 2))
         rows.append(dict(stage="irradiance", weights=name, impl="numpy float64", threads=1, count=m, seconds=t,
-                         per_second=m / t))
-        for th in threads:
-            vw = v_w if name == "ddgi" else None
-            t = median_time(lambda: query.irradiance(dv, p_w, n_w, view_dirs=vw, threads=th, **options), repeats)
-            rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias}", threads=th or 0, count=count,
-                             seconds=t, per_second=count / t))
-        for th in threads if out_rows else ():
-            vw = v_w if name == "ddgi" else None
-            t = median_time(lambda: query.irradiance(dv, p_w, n_w, view_dirs=vw, threads=th, out=out, **options),
-                            repeats)
-            rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias} out=", threads=th or 0,
-                             count=count, seconds=t, per_second=count / t))
+                         per_second=m / t, order="random"))
+        for order, (pw, nw, vw_all) in sets.items():
+            vw = vw_all if name == "ddgi" else None
+            for th in threads:
+                t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, **options), repeats)
+                rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias}", threads=th or 0,
+                                 count=count, seconds=t, per_second=count / t, order=order))
+            for th in threads if out_rows and order == "random" else ():
+                t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, out=out, **options),
+                                repeats)
+                rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias} out=", threads=th or 0,
+                                 count=count, seconds=t, per_second=count / t, order=order))
     if shade_too:
         color = wp.array(np.full((count, 3), 0.7, np.float32), dtype=wp.vec3, device=dev)
         rough = wp.array(rng.uniform(size=count).astype(np.float32), dtype=wp.float32, device=dev)
@@ -119,18 +138,18 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
         for th in threads:
             t = median_time(lambda: shade(dv, p_w, n_w, v_w, color, rough, metal, threads=th), repeats)
             rows.append(dict(stage="shade full", weights="ddgi", impl=f"warp {dev.alias}", threads=th or 0,
-                             count=count, seconds=t, per_second=count / t))
+                             count=count, seconds=t, per_second=count / t, order="random"))
     return rows
 
 
 def print_table(rows: list[dict]) -> None:
     base = {r["weights"]: r["per_second"] for r in rows if r["impl"].startswith("numpy")}
-    print(f"{'stage':<11} {'weights':<10} {'implementation':<17} {'threads':>7} {'count':>10} "
+    print(f"{'stage':<11} {'weights':<10} {'points':<8} {'implementation':<17} {'threads':>7} {'count':>10} "
           f"{'median s':>10} {'points/s':>12} {'vs numpy':>9}")
     for r in rows:
         threads = "-" if r["threads"] == 0 else str(r["threads"])
         ratio = r["per_second"] / base[r["weights"]]
-        print(f"{r['stage']:<11} {r['weights']:<10} {r['impl']:<17} {threads:>7} {r['count']:>10} "
+        print(f"{r['stage']:<11} {r['weights']:<10} {r['order']:<8} {r['impl']:<17} {threads:>7} {r['count']:>10} "
               f"{r['seconds']:>10.5f} {r['per_second']:>12.4g} {ratio:>8.1f}x")
 
 

@@ -46,10 +46,11 @@ def _query_records(*, quick: bool, device: str, threads=None, repeats=None) -> l
         if threads is not None and r["impl"] == "warp cpu" and r["threads"] not in threads:
             continue
         rec = {"benchmark": "query" if r["stage"] == "irradiance" else "query_shade", "weights": r["weights"],
+               "points": r["order"],
                "impl": r["impl"], "threads": r["threads"], "count": r["count"], "seconds": r["seconds"],
                "value": r["per_second"] / 1e6, "unit": "Mpoint/s"}
         if rec["benchmark"] == "query" and not r["impl"].startswith("numpy"):
-            rec["ratio_vs_numpy"] = r["per_second"] / base[r["weights"]]
+            rec["ratio_vs_numpy"] = r["per_second"] / base[r["weights"]]  # numpy's random-order figure
         records.append(rec)
     return records
 
@@ -108,6 +109,8 @@ def _what(r: dict) -> str:
         parts.append(f"order {r['order']}")
     if "weights" in r:
         parts.append(r["weights"])
+    if r.get("points", "random") != "random":
+        parts.append(f"{r['points']} points")
     return " ".join(str(p) for p in parts if p)
 
 

@@ -75,6 +75,7 @@ __all__ = [
     "irradiance_vector_type",
     "irradiance_kernel",
     "probe_irradiance_kernel",
+    "row_loader",
 ]
 
 #: Distance, in cells of the smallest spacing, under which a probe counts as at the shading point.
@@ -96,6 +97,50 @@ VISIBILITY_FLOOR = wp.constant(0.05)
 #: eight when none is valid), the four order-1 SH coefficients of the mean hit distance,
 #: then the four of the mean squared hit distance. Lane ``c`` is corner ``c``.
 CELL_FIELDS = 12
+
+
+@functools.lru_cache(maxsize=None)
+def row_loader(row_type):
+    """``@wp.func (table: wp.array(dtype=row_type), index: int, quads: int) -> row_type``: row
+    ``index`` of a contiguous table of float32 vectors whose length is a multiple of 4, of
+    which the caller reads the first ``4 * quads`` floats (pass a constant; on CUDA the rest
+    of the row is left zero and unread).
+
+    On CUDA it reads the row as 16-byte vector loads through the read-only cache. Warp's own
+    ``table[index]`` copies a vector one 4-byte load per float, and a warp of 32 threads
+    gathering 32 scattered rows costs the L1 one wavefront per thread and load instruction,
+    so a quarter of the instructions is a quarter of that traffic. Tables from ``wp.array``
+    start 16-byte aligned and their rows are multiples of 16 bytes. On the CPU it is the
+    plain copy.
+    """
+    length = int(row_type._length_)
+    if row_type._wp_scalar_type_ is not wp.float32 or length % 4:
+        raise ValueError(f"row_loader needs float32 rows of a multiple of 4 floats, got {row_type}")
+    snippet = f"""
+#if defined(__CUDA_ARCH__)
+    const float4* src = reinterpret_cast<const float4*>(table.data + index);
+    wp::vec_t<{length}, wp::float32> row;
+    #pragma unroll
+    for (int q = 0; q < {length // 4}; ++q) {{
+        if (q < quads) {{
+            const float4 v = __ldg(src + q);
+            row.c[4 * q] = v.x;
+            row.c[4 * q + 1] = v.y;
+            row.c[4 * q + 2] = v.z;
+            row.c[4 * q + 3] = v.w;
+        }}
+    }}
+    return row;
+#else
+    return table.data[index];
+#endif
+"""
+
+    # one overload per row type (Warp finds a native stub's return type only under this decorator)
+    @wp.func_native(snippet)
+    def load_row(table: wp.array(dtype=row_type), index: int, quads: int) -> row_type: ...
+
+    return load_row
 
 
 @wp.struct
@@ -329,6 +374,7 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool):
     CELL_FIELDS] vec8f``, see :data:`CELL_FIELDS`); ``vol.use_*`` are not read."""
     validity, backface, visibility = bool(validity), bool(backface), bool(visibility)
     shaped = backface or visibility
+    load_cell = row_loader(vec8f)
 
     def weights(vol: VolumeData, cells: wp.array(dtype=vec8f), p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
         pl, pb, bx, by, bz, idx, w = _lattice(vol, p, nl, wo)
@@ -337,17 +383,18 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool):
         if wp.static(validity or shaped):
             row = cell_index(vol, bx, by, bz)
         if wp.static(validity):
-            w = wp.cw_mul(w, cells[row + 3])
+            w = wp.cw_mul(w, load_cell(cells, row + 3, 2))
         if wp.static(shaped):
-            px = cells[row]
-            py = cells[row + 1]
-            pz = cells[row + 2]
+            px = load_cell(cells, row, 2)
+            py = load_cell(cells, row + 1, 2)
+            pz = load_cell(cells, row + 2, 2)
             shape = vec8f(1.0)
             if wp.static(backface):
                 shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
             if wp.static(visibility):
-                vis = _visibility_lanes(px, py, pz, pb, cells[row + 4], cells[row + 5], cells[row + 6], cells[row + 7],
-                                        cells[row + 8], cells[row + 9], cells[row + 10], cells[row + 11])
+                vis = _visibility_lanes(px, py, pz, pb, load_cell(cells, row + 4, 2), load_cell(cells, row + 5, 2),
+                                        load_cell(cells, row + 6, 2), load_cell(cells, row + 7, 2), load_cell(cells, row + 8, 2),
+                                        load_cell(cells, row + 9, 2), load_cell(cells, row + 10, 2), load_cell(cells, row + 11, 2))
                 shape = wp.cw_mul(shape, vis)
             w = wp.cw_mul(w, _crushed(shape))
         if wp.static(validity or shaped):
@@ -446,6 +493,8 @@ def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, 
     basis = sh_basis_func(order)
     weights = corner_weights_func(validity, backface, visibility)
     vec_t = irradiance_vector_type(order)
+    load_coeffs = row_loader(vec_t)
+    COEFF_QUADS = (3 * K + 3) // 4
 
     def query_irradiance(
         base: int,
@@ -464,7 +513,7 @@ def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, 
         # blend whole coefficient rows (no branch on zero weights: the float64 reference multiplies too)
         acc = vec_t()
         for c in range(8):
-            acc = acc + coeffs[idx[c]] * w[c]
+            acc = acc + load_coeffs(coeffs, idx[c], COEFF_QUADS) * w[c]
         y = basis(nl)
         e = wp.vec3(0.0)
         for k in range(wp.static(K)):

@@ -83,14 +83,14 @@ def test_kernel_matches_float64_reference(device, rng, options, layout, monkeypa
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-4 * np.abs(ref).max())
 
 
-@pytest.mark.parametrize("order", [0, 3])
+@pytest.mark.parametrize("order", [0, 1, 3, 4])  # coefficient rows of 8, 16, 48 and 80 floats, partly read
 @pytest.mark.parametrize("layout", ["tables", "probes"])
-def test_other_orders_match_float64_reference(rng, order, layout, monkeypatch):
+def test_other_orders_match_float64_reference(device, rng, order, layout, monkeypatch):
     monkeypatch.setattr(query, "LAYOUT", layout)
     vol = random_volume(rng, order=order, rotation=sh.rotation_from_quaternion(rng.normal(size=4)))
     points = vol.grid.positions()[rng.integers(0, vol.probe_count, 2000)] + rng.normal(size=(2000, 3)) * 0.4
     normals = rng.normal(size=(2000, 3))
-    got = query.irradiance(vol, points, normals)
+    got = query.irradiance(vol, points, normals, device=device)
     ref = query.irradiance_f64(vol, points, normals)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-4 * np.abs(ref).max())
 
