@@ -6,7 +6,8 @@ replayed through raw ``EmbreeScene.run`` in the same batches on a pool of as man
 threads. "Shaded rays per second" counts every Embree ray the reference casts, divided by
 the reference's whole wall time (sampling, shading, MIS, statistics and Embree), so the
 ratio to raw Embree is the fraction of Embree's throughput the numpy shading keeps
-(the goal is at least half).
+(the goal is at least half). The two are timed in alternation and the ratio is the median
+of the pairs' ratios, so the drift of a shared machine falls on both sides alike.
 
     python -m benchmarks.bench_reference [--quick] [--json PATH] [--repeats N]
 
@@ -93,10 +94,12 @@ def _replay(embree, log, threads: int) -> None:
 
 
 def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, rng):
-    """Embree rays cast by one irradiance estimate, and ``[(threads, reference s, raw embreex s)]``.
+    """Embree rays cast by one irradiance estimate, and ``[(threads, reference s, raw embreex s, pair ratios)]``.
 
     The reference runs once untimed (warm-up) and once with its Embree queries logged; the
     log is replayed on raw embreex at each thread count, so both sides trace the same rays.
+    The two are timed in alternation, ``repeats`` pairs, so a shared machine's drift hits
+    both alike: the times are medians, and each pair gives one ratio raw / reference.
     """
     points, normals = workload(scene, point_count, rng)
     prepared = reference.prepare(scene)  # the BVH build is not what is timed
@@ -115,8 +118,14 @@ def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, 
     finally:
         reference._ray_log = None
     assert est.rays == sum(e[1].shape[0] for e in log)
-    timings = [(th, _median_time(lambda: shade(th), repeats), _median_time(lambda: _replay(prepared.embree, log, th), repeats))
-               for th in thread_counts]
+    timings = []
+    for th in thread_counts:
+        _replay(prepared.embree, log, th)  # warm-up
+        pairs = [(_median_time(lambda: shade(th), 1), _median_time(lambda: _replay(prepared.embree, log, th), 1))
+                 for _ in range(repeats)]
+        t_ref = statistics.median(p[0] for p in pairs)
+        t_raw = statistics.median(p[1] for p in pairs)
+        timings.append((th, t_ref, t_raw, [raw / ref for ref, raw in pairs]))
     return est.rays, timings
 
 
@@ -142,12 +151,12 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
         rays, timings = _time_scene(load_scene(name), point_count, spp, thread_counts, repeats, rng)
         common = {"benchmark": "reference", "scene": name, "points": point_count, "spp": spp, "rays": rays,
                   "unit": "Mray/s"}
-        for th, t_ref, t_raw in timings:
+        for th, t_ref, t_raw, ratios in timings:
             records.append({**common, "impl": "embreex replay", "threads": th, "seconds": t_raw,
                             "value": rays / t_raw / 1e6})
             records.append({**common, "impl": "reference", "threads": th, "seconds": t_ref,
                             "value": rays / t_ref / 1e6, "paths_per_s": point_count * spp / t_ref,
-                            "ratio_vs_embreex": t_raw / t_ref})
+                            "ratio_vs_embreex": statistics.median(ratios), "pair_ratios": ratios})
     return records
 
 
@@ -173,8 +182,8 @@ def main(argv=None) -> int:
             "reference_rays_per_s": rays / t_ref,
             "embree_rays_per_s": rays / t_raw,
             "paths_per_s": point_count * spp / t_ref,
-            "ratio": t_raw / t_ref,
-        } for threads, t_ref, t_raw in timings]
+            "ratio": statistics.median(ratios),
+        } for threads, t_ref, t_raw, ratios in timings]
         tables.append({"scene": name, "triangles": scene.triangle_count, "points": point_count, "spp": spp,
                        "rays": rays, "rows": rows})
         print(f"{name} ({scene.triangle_count} triangles): irradiance, {point_count} points x {spp} spp = "

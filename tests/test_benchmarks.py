@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 
 import numpy as np
 import pytest
@@ -101,7 +102,9 @@ def test_reference_records_pair_with_raw_embree(quick_doc):
     shaded = [r for r in ref if r["impl"] == "reference"]
     assert len(shaded) == len(raw) >= 2
     for r in shaded:
-        assert r["ratio_vs_embreex"] == pytest.approx(r["value"] / raw[(r["scene"], r["threads"])]["value"], rel=1e-9)
+        # timed in alternation: the ratio is the median over the pairs, each raw time / reference time
+        assert r["ratio_vs_embreex"] == pytest.approx(statistics.median(r["pair_ratios"]), rel=1e-12)
+        assert min(r["pair_ratios"]) > 0 and raw[(r["scene"], r["threads"])]["seconds"] > 0
 
 
 def test_table_lists_every_record(quick_doc):
