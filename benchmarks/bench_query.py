@@ -6,8 +6,9 @@ or on CUDA (``--device cuda``), and the float64 numpy reference
 (every extra weight off) and ``ddgi`` (validity, back-face and Chebyshev visibility, with
 view directions). Each figure is the median of repeats after a warm-up call (compilation
 excluded). Warp inputs are float32 device arrays, so the figures are the kernel, its
-launch and the output allocation, not host copies. The volume is order 2 on a 16^3 grid
-with random coefficients, states and distance moments; the points fill it uniformly, in
+launch and the output allocation, not host copies. On CUDA both kernel layouts are timed
+(``shprobe.query.LAYOUT``: per-probe arrays and per-cell tables). The volume is order 2 on
+a 16^3 grid with random coefficients, states and distance moments; the points fill it uniformly, in
 two orders: ``random`` (every thread's eight probes unrelated to its neighbours': the worst
 case for caches and GPU gathers) and ``spatial`` (the same points sorted by the Morton code
 of their lattice cell, as coherent as the pixels of a frame's G-buffer or a mesh's vertices).
@@ -112,6 +113,8 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
     p_w, n_w, v_w = sets["random"]
     dv = query.upload(vol, dev)
     threads = [None] if dev.is_cuda else sorted({1, os.cpu_count() or 1})
+    # CUDA: both query layouts (shprobe.query.LAYOUT), since which is faster there is measured, not assumed
+    layouts = ("probes", "tables") if dev.is_cuda else (None,)
     out = wp.empty(count, dtype=wp.vec3, device=dev)
     rows = []
     m = min(numpy_count, count)
@@ -122,10 +125,17 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
                          per_second=m / t, order="random"))
         for order, (pw, nw, vw_all) in sets.items():
             vw = vw_all if name == "ddgi" else None
-            for th in threads:
-                t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, **options), repeats)
-                rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias}", threads=th or 0,
-                                 count=count, seconds=t, per_second=count / t, order=order))
+            for layout in layouts:
+                query.LAYOUT = layout
+                try:
+                    for th in threads:
+                        t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, **options),
+                                        repeats)
+                        impl = f"warp {dev.alias}" if layout is None else f"warp {dev.alias} {layout}"
+                        rows.append(dict(stage="irradiance", weights=name, impl=impl, threads=th or 0,
+                                         count=count, seconds=t, per_second=count / t, order=order))
+                finally:
+                    query.LAYOUT = None
             for th in threads if out_rows and order == "random" else ():
                 t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, out=out, **options),
                                 repeats)

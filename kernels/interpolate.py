@@ -374,7 +374,7 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool):
     CELL_FIELDS] vec8f``, see :data:`CELL_FIELDS`); ``vol.use_*`` are not read."""
     validity, backface, visibility = bool(validity), bool(backface), bool(visibility)
     shaped = backface or visibility
-    load_cell = row_loader(vec8f)
+    load_cell = row_loader(vec8f)  # called with 2: both quads of a vec8f row
 
     def weights(vol: VolumeData, cells: wp.array(dtype=vec8f), p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
         pl, pb, bx, by, bz, idx, w = _lattice(vol, p, nl, wo)
@@ -392,9 +392,11 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool):
             if wp.static(backface):
                 shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
             if wp.static(visibility):
-                vis = _visibility_lanes(px, py, pz, pb, load_cell(cells, row + 4, 2), load_cell(cells, row + 5, 2),
-                                        load_cell(cells, row + 6, 2), load_cell(cells, row + 7, 2), load_cell(cells, row + 8, 2),
-                                        load_cell(cells, row + 9, 2), load_cell(cells, row + 10, 2), load_cell(cells, row + 11, 2))
+                vis = _visibility_lanes(px, py, pz, pb,
+                                        load_cell(cells, row + 4, 2), load_cell(cells, row + 5, 2),
+                                        load_cell(cells, row + 6, 2), load_cell(cells, row + 7, 2),
+                                        load_cell(cells, row + 8, 2), load_cell(cells, row + 9, 2),
+                                        load_cell(cells, row + 10, 2), load_cell(cells, row + 11, 2))
                 shape = wp.cw_mul(shape, vis)
             w = wp.cw_mul(w, _crushed(shape))
         if wp.static(validity or shaped):
