@@ -46,9 +46,11 @@ per-volume tables instead of the per-probe arrays, built once per uploaded volum
   padded to a multiple of 8, so the eight corners blend as whole vectors and the basis
   is applied once to the blend.
 
-With every extra weight off it skips the normalisation (trilinear weights sum to 1 up to
-rounding). :func:`corner_weights` / :func:`corner_weights_local` (run-time switches, per-probe
-arrays) remain for the shading and render kernels; both give the same weights.
+Both tables are read through :func:`row_loader`: on CUDA as 16-byte vector loads, a quarter
+of the load instructions (not yet timed on a GPU; docs/performance.md). With every extra
+weight off the kernel skips the normalisation (trilinear weights sum to 1 up to rounding).
+:func:`corner_weights` / :func:`corner_weights_local` (run-time switches, per-probe arrays)
+remain for the shading and render kernels; both give the same weights.
 """
 
 import functools
@@ -107,11 +109,10 @@ def row_loader(row_type):
     of the row is left zero and unread).
 
     On CUDA it reads the row as 16-byte vector loads through the read-only cache. Warp's own
-    ``table[index]`` copies a vector one 4-byte load per float, and a warp of 32 threads
-    gathering 32 scattered rows costs the L1 one wavefront per thread and load instruction,
-    so a quarter of the instructions is a quarter of that traffic. Tables from ``wp.array``
-    start 16-byte aligned and their rows are multiples of 16 bytes. On the CPU it is the
-    plain copy.
+    ``table[index]`` copies a vector one 4-byte load per float, and when a warp of 32 threads
+    gathers 32 scattered rows, each load instruction can touch 32 cache lines; this issues a
+    quarter of the instructions. Tables from ``wp.array`` start 16-byte aligned and their
+    rows are multiples of 16 bytes. On the CPU it is the plain copy.
     """
     length = int(row_type._length_)
     if row_type._wp_scalar_type_ is not wp.float32 or length % 4:
@@ -534,7 +535,8 @@ def probe_irradiance_kernel(order: int):
 
     The CUDA layout. On an H100 the table kernel ran 2.6x slower than this one (its 384-byte
     cell rows and 32-float coefficient rows are made for the CPU's 8-wide lanes), while on
-    the CPU the tables are 1.5-2x faster; benchmarks/RESULTS.md has the figures.
+    the CPU the tables are 1.5-2x faster; benchmarks/RESULTS.md has the figures. That was
+    before the tables were read with :func:`row_loader`, which is not yet timed on a GPU.
     """
     basis = sh_basis_func(order)
     blend = blend_func(order)

@@ -417,7 +417,8 @@ def irradiance(
     validity, backface, visibility = bool(validity), bool(backface), bool(visibility)
     data = dv.data(normal_bias=nb, view_bias=vb, validity=validity, backface=backface, visibility=visibility)
     # CPU: per-cell tables laid out for 8-wide SIMD; CUDA: the per-probe arrays (the tables
-    # measured 2.6x slower there; see kernels.interpolate.probe_irradiance_kernel)
+    # measured 2.6x slower there before their 16-byte loads; see
+    # kernels.interpolate.probe_irradiance_kernel; bench_query times both on CUDA)
     use_tables = not dev.is_cuda if LAYOUT is None else LAYOUT == "tables"
     if use_tables:
         kernel = kint.irradiance_kernel(dv.order, validity, backface, visibility)

@@ -116,3 +116,11 @@ def test_bad_out_names_the_argument(rng, out, warp_inputs):
     with pytest.raises(InvalidArgumentError) as info:
         query.irradiance(vol, points, normals, out=out)
     assert info.value.argument == "out"
+
+
+def test_row_loader_refuses_rows_it_cannot_read_as_quads():
+    with pytest.raises(ValueError, match="multiple of 4"):
+        kint.row_loader(wp.vec3)
+    with pytest.raises(ValueError, match="float32"):
+        kint.row_loader(wp.types.vector(length=8, dtype=wp.float64))
+    assert kint.row_loader(kint.vec8f) is kint.row_loader(kint.vec8f)  # one overload per row type
