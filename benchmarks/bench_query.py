@@ -8,10 +8,11 @@ view directions). Each figure is the median of repeats after a warm-up call (com
 excluded). Warp inputs are float32 device arrays, so the figures are the kernel, its
 launch and the output allocation, not host copies. On CUDA both kernel layouts are timed
 (``shprobe.query.LAYOUT``: per-probe arrays and per-cell tables). The volume is order 2 on
-a 16^3 grid with random coefficients, states and distance moments; the points fill it uniformly, in
-two orders: ``random`` (every thread's eight probes unrelated to its neighbours': the worst
-case for caches and GPU gathers) and ``spatial`` (the same points sorted by the Morton code
-of their lattice cell, as coherent as the pixels of a frame's G-buffer or a mesh's vertices).
+a 16^3 grid with random coefficients, states and distance moments; the points fill it
+uniformly, in two orders: ``random`` (every thread's eight probes unrelated to its
+neighbours': the worst case for caches and GPU gathers) and ``spatial`` (the same points
+sorted by the Morton code of their lattice cell, as coherent as the pixels of a frame's
+G-buffer or a mesh's vertices).
 
     python benchmarks/bench_query.py [--quick] [--device cpu|cuda] [--points N] [--json PATH]
 """
@@ -126,7 +127,7 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
         for order, (pw, nw, vw_all) in sets.items():
             vw = vw_all if name == "ddgi" else None
             for layout in layouts:
-                query.LAYOUT = layout
+                previous, query.LAYOUT = query.LAYOUT, layout
                 try:
                     for th in threads:
                         t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, **options),
@@ -135,7 +136,7 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
                         rows.append(dict(stage="irradiance", weights=name, impl=impl, threads=th or 0,
                                          count=count, seconds=t, per_second=count / t, order=order))
                 finally:
-                    query.LAYOUT = None
+                    query.LAYOUT = previous
             for th in threads if out_rows and order == "random" else ():
                 t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, out=out, **options),
                                 repeats)

@@ -186,3 +186,16 @@ def test_partial_document_after_each_benchmark():
     assert {r["benchmark"] for r in partial[0]["results"]} == {"sh_projection", "sh_irradiance"}
     assert partial[0]["results"] == doc["results"][:len(partial[0]["results"])]
     assert set(partial[0]["wall_seconds"]) == {"sh"} and set(doc["wall_seconds"]) == {"sh", "query"}
+
+
+def test_spatial_order_is_a_permutation_grouping_each_cell():
+    bench_query = suite.bench_query
+    rng = np.random.default_rng(3)
+    vol = bench_query.make_volume(rng, resolution=5)
+    points = rng.uniform(0, 2.0, size=(5000, 3))
+    perm = bench_query.spatial_order(vol, points)
+    assert np.array_equal(np.sort(perm), np.arange(points.shape[0]))
+    cells = np.floor(vol.grid.world_to_grid(points[perm])).astype(int)
+    cell_id = cells[:, 0] + 8 * (cells[:, 1] + 8 * cells[:, 2])
+    changes = np.count_nonzero(np.diff(cell_id))
+    assert changes == np.unique(cell_id).size - 1  # each cell's points form one run
