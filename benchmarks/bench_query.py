@@ -75,7 +75,7 @@ def make_volume(rng, resolution: int = 16, order: int = 2) -> ProbeVolume:
 
 
 #: Point orders timed (see the module docstring).
-ORDERS = ("random", "spatial")
+POINT_ORDERS = ("random", "spatial")
 
 
 def spatial_order(vol: ProbeVolume, points: np.ndarray) -> np.ndarray:
@@ -108,7 +108,7 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
     view = rng.normal(size=(count, 3))
     view /= np.linalg.norm(view, axis=1, keepdims=True)
     sets = {}
-    for order in ORDERS:
+    for order in POINT_ORDERS:
         perm = spatial_order(vol, points) if order == "spatial" else slice(None)
         sets[order] = [wp.array(a[perm].astype(np.float32), dtype=wp.vec3, device=dev) for a in (points, normals, view)]
     p_w, n_w, v_w = sets["random"]
@@ -123,7 +123,7 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
         vd = view[:m] if name == "ddgi" else None
         t = median_time(lambda: numpy_reference(vol, points[:m], normals[:m], vd, options), max(1, repeats // 2))
         rows.append(dict(stage="irradiance", weights=name, impl="numpy float64", threads=1, count=m, seconds=t,
-                         per_second=m / t, order="random"))
+                         per_second=m / t, points="random"))
         for order, (pw, nw, vw_all) in sets.items():
             vw = vw_all if name == "ddgi" else None
             for layout in layouts:
@@ -134,14 +134,15 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
                                         repeats)
                         impl = f"warp {dev.alias}" if layout is None else f"warp {dev.alias} {layout}"
                         rows.append(dict(stage="irradiance", weights=name, impl=impl, threads=th or 0,
-                                         count=count, seconds=t, per_second=count / t, order=order))
+                                         count=count, seconds=t, per_second=count / t, points=order))
                 finally:
                     query.LAYOUT = previous
-            for th in threads if out_rows and order == "random" else ():
-                t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, out=out, **options),
-                                repeats)
-                rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias} out=", threads=th or 0,
-                                 count=count, seconds=t, per_second=count / t, order=order))
+        for th in threads if out_rows else ():
+            vw = v_w if name == "ddgi" else None
+            t = median_time(lambda: query.irradiance(dv, p_w, n_w, view_dirs=vw, threads=th, out=out, **options),
+                            repeats)
+            rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias} out=", threads=th or 0,
+                             count=count, seconds=t, per_second=count / t, points="random"))
     if shade_too:
         color = wp.array(np.full((count, 3), 0.7, np.float32), dtype=wp.vec3, device=dev)
         rough = wp.array(rng.uniform(size=count).astype(np.float32), dtype=wp.float32, device=dev)
@@ -149,7 +150,7 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
         for th in threads:
             t = median_time(lambda: shade(dv, p_w, n_w, v_w, color, rough, metal, threads=th), repeats)
             rows.append(dict(stage="shade full", weights="ddgi", impl=f"warp {dev.alias}", threads=th or 0,
-                             count=count, seconds=t, per_second=count / t, order="random"))
+                             count=count, seconds=t, per_second=count / t, points="random"))
     return rows
 
 
@@ -160,7 +161,7 @@ def print_table(rows: list[dict]) -> None:
     for r in rows:
         threads = "-" if r["threads"] == 0 else str(r["threads"])
         ratio = r["per_second"] / base[r["weights"]]
-        print(f"{r['stage']:<11} {r['weights']:<10} {r['order']:<8} {r['impl']:<17} {threads:>7} {r['count']:>10} "
+        print(f"{r['stage']:<11} {r['weights']:<10} {r['points']:<8} {r['impl']:<17} {threads:>7} {r['count']:>10} "
               f"{r['seconds']:>10.5f} {r['per_second']:>12.4g} {ratio:>8.1f}x")
 
 

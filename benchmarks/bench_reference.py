@@ -66,13 +66,10 @@ def workload(scene, count: int, rng) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([x, np.full(count, lo[1]), z], 1), np.tile([0.0, 1.0, 0.0], (count, 1))
 
 
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+def _seconds(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
 
 
 def _replay(embree, log, threads: int) -> None:
@@ -121,7 +118,7 @@ def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, 
     timings = []
     for th in thread_counts:
         _replay(prepared.embree, log, th)  # warm-up
-        pairs = [(_median_time(lambda: shade(th), 1), _median_time(lambda: _replay(prepared.embree, log, th), 1))
+        pairs = [(_seconds(lambda: shade(th)), _seconds(lambda: _replay(prepared.embree, log, th)))
                  for _ in range(repeats)]
         t_ref = statistics.median(p[0] for p in pairs)
         t_raw = statistics.median(p[1] for p in pairs)

@@ -46,7 +46,7 @@ def _query_records(*, quick: bool, device: str, threads=None, repeats=None) -> l
         if threads is not None and r["impl"] == "warp cpu" and r["threads"] not in threads:
             continue
         rec = {"benchmark": "query" if r["stage"] == "irradiance" else "query_shade", "weights": r["weights"],
-               "points": r["order"],
+               "points": r["points"],
                "impl": r["impl"], "threads": r["threads"], "count": r["count"], "seconds": r["seconds"],
                "value": r["per_second"] / 1e6, "unit": "Mpoint/s"}
         if rec["benchmark"] == "query" and not r["impl"].startswith("numpy"):

@@ -375,7 +375,8 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool):
     CELL_FIELDS] vec8f``, see :data:`CELL_FIELDS`); ``vol.use_*`` are not read."""
     validity, backface, visibility = bool(validity), bool(backface), bool(visibility)
     shaped = backface or visibility
-    load_cell = row_loader(vec8f)  # called with 2: both quads of a vec8f row
+    load_cell = row_loader(vec8f)
+    CELL_QUADS = 2  # a cell row is read whole: 8 floats
 
     def weights(vol: VolumeData, cells: wp.array(dtype=vec8f), p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
         pl, pb, bx, by, bz, idx, w = _lattice(vol, p, nl, wo)
@@ -384,20 +385,20 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool):
         if wp.static(validity or shaped):
             row = cell_index(vol, bx, by, bz)
         if wp.static(validity):
-            w = wp.cw_mul(w, load_cell(cells, row + 3, 2))
+            w = wp.cw_mul(w, load_cell(cells, row + 3, CELL_QUADS))
         if wp.static(shaped):
-            px = load_cell(cells, row, 2)
-            py = load_cell(cells, row + 1, 2)
-            pz = load_cell(cells, row + 2, 2)
+            px = load_cell(cells, row, CELL_QUADS)
+            py = load_cell(cells, row + 1, CELL_QUADS)
+            pz = load_cell(cells, row + 2, CELL_QUADS)
             shape = vec8f(1.0)
             if wp.static(backface):
                 shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
             if wp.static(visibility):
                 vis = _visibility_lanes(px, py, pz, pb,
-                                        load_cell(cells, row + 4, 2), load_cell(cells, row + 5, 2),
-                                        load_cell(cells, row + 6, 2), load_cell(cells, row + 7, 2),
-                                        load_cell(cells, row + 8, 2), load_cell(cells, row + 9, 2),
-                                        load_cell(cells, row + 10, 2), load_cell(cells, row + 11, 2))
+                                        load_cell(cells, row + 4, CELL_QUADS), load_cell(cells, row + 5, CELL_QUADS),
+                                        load_cell(cells, row + 6, CELL_QUADS), load_cell(cells, row + 7, CELL_QUADS),
+                                        load_cell(cells, row + 8, CELL_QUADS), load_cell(cells, row + 9, CELL_QUADS),
+                                        load_cell(cells, row + 10, CELL_QUADS), load_cell(cells, row + 11, CELL_QUADS))
                 shape = wp.cw_mul(shape, vis)
             w = wp.cw_mul(w, _crushed(shape))
         if wp.static(validity or shaped):
