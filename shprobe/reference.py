@@ -843,16 +843,15 @@ class _Tracer:
             segment += 1
         return radiance
 
-    def vertex_zero(self, keys: np.ndarray, x: np.ndarray, bsdf, project: Callable | None = None) -> np.ndarray:
-        """One-sample estimates at query vertices ``x [M, 3]`` of ``integral f cos L dw``.
+    def vertex_zero(self, keys: np.ndarray, x3: np.ndarray, bsdf, project: Callable | None = None) -> np.ndarray:
+        """One-sample estimates at query vertices ``x3 [3, M]`` (float32) of ``integral f cos L dw``.
 
         ``bsdf.normal [3, M]`` (None at free points) offsets the rays' origins. Without
         ``project`` the result is ``[M, 3]``; with it, ``project(wi [K, 3], value [K, 3]) ->
         [K, C]`` maps each light-carrying direction to what is accumulated (e.g. its SH
         projection), and the result is ``[M, C]``.
         """
-        m = x.shape[0]
-        x3 = _soa(x)
+        m = x3.shape[1]
         n3 = bsdf.normal
         out = np.zeros((3, m)) if project is None else None  # [3, M] without a projection, else [M, C]
 
@@ -994,8 +993,10 @@ def radiance(scene: Scene | PreparedScene, origins, dirs, spp: int, seed: int = 
     _check_pair("origins", o, "dirs", d)
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
 
+    o3, d3 = _soa(o), _soa(d)
+
     def sample(points, keys):
-        return tracer.incident(keys, _soa(o[points]), _soa(d[points]), None, 1).T
+        return tracer.incident(keys, _gather(o3, points), _gather(d3, points), None, 1).T
 
     mean, err = _estimate(o.shape[0], spp, 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
                           progress=progress, desc="radiance")
@@ -1017,10 +1018,12 @@ def irradiance(scene: Scene | PreparedScene, points, normals, spp: int, seed: in
     _check_pair("points", x, "normals", n)
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
 
+    x3, n3 = _soa(x), _soa(n)  # gathered per chunk by column: far faster than rows of [N, 3]
+
     def sample(pts, keys):
         # albedo 1 and a factor pi afterwards (in float64): f cos = n.w / pi, so E = pi * estimate
-        bsdf = _Lambert(_soa(n[pts]), np.ones((3, pts.size), _F32))
-        return np.pi * tracer.vertex_zero(keys, x[pts], bsdf)
+        bsdf = _Lambert(_gather(n3, pts), np.ones((3, pts.size), _F32))
+        return np.pi * tracer.vertex_zero(keys, _gather(x3, pts), bsdf)
 
     mean, err = _estimate(x.shape[0], spp, 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
                           progress=progress, desc="irradiance")
@@ -1058,6 +1061,7 @@ def glossy(scene: Scene | PreparedScene, points, normals, view_dirs, roughness, 
         raise InvalidArgumentError("f0", "must lie in [0, 1]")
     f0a = np.broadcast_to(f0a, (x.shape[0], 3))
     tracer, spp, seed, chunk_size = _options(scene, spp, seed, max_depth, rr_depth, strategy, chunk_size)
+    x3 = _soa(x)
 
     def sample(pts, keys):
         out = np.zeros((pts.size, 3))
@@ -1065,7 +1069,7 @@ def glossy(scene: Scene | PreparedScene, points, normals, view_dirs, roughness, 
         if front.size:
             p = pts[front]
             bsdf = _GGX(n[p], wo[p], alpha[p], f0a[p])
-            out[front] = tracer.vertex_zero(keys[front], x[p], bsdf)
+            out[front] = tracer.vertex_zero(keys[front], _gather(x3, p), bsdf)
         return out
 
     mean, err = _estimate(x.shape[0], spp, 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
@@ -1135,8 +1139,10 @@ def probe_sh(scene: Scene | PreparedScene, positions, order: int, spp: int, seed
     def project(wi, value):
         return (sh_basis(wi, order)[:, :, None] * value[:, None, :]).reshape(wi.shape[0], coeffs * 3)
 
+    x3 = _soa(x)
+
     def sample(pts, keys):
-        return tracer.vertex_zero(keys, x[pts], _Sphere(pts.size), project)
+        return tracer.vertex_zero(keys, _gather(x3, pts), _Sphere(pts.size), project)
 
     mean, err = _estimate(x.shape[0], spp, coeffs * 3, sample, seed=seed, threads=threads, chunk_size=chunk_size,
                           progress=progress, desc="probe_sh")
