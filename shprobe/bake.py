@@ -185,6 +185,8 @@ class BakeProgress:
     """Every ray segment traced so far in this call: probe rays, bounces and shadow rays."""
     elapsed_s: float
     """Seconds since the bake started."""
+    kernel_load_s: float = 0.0
+    """Seconds of ``elapsed_s`` spent loading the bake's kernels (compiling them, on a cold Warp cache)."""
 
 
 class BakeInterrupted(ShprobeError):
@@ -379,6 +381,15 @@ class _Baker:
         self.warp_scene = scene.to_warp(device, bvh_constructor=bvh_constructor, leaf_size=leaf_size)
         self.trace = kb.trace_kernel(self.has_geometry)
         self.accumulate = kb.accumulate_kernel(settings.order)
+        # Load (on a cold cache: compile) every kernel up front, so that compile time is
+        # reported apart from tracing time and never lands inside a brick.
+        t_load = time.perf_counter()
+        modules = [self.trace.module, self.accumulate.module]
+        if self.has_geometry:
+            modules.append(kb.relocate_kernel.module)
+        for module in modules:
+            wp.load_module(module, device=device)
+        self.kernel_load_s = time.perf_counter() - t_load
         lo, hi = scene.bounds if self.has_geometry else (grid.positions().min(0), grid.positions().max(0))
         glo, ghi = grid.positions().min(0), grid.positions().max(0)
         size = float(np.linalg.norm(np.maximum(hi, ghi) - np.minimum(lo, glo)))
@@ -761,6 +772,7 @@ def bake(
                         rays_traced=baker.rays_traced,
                         segments_traced=baker.segments_live,
                         elapsed_s=time.perf_counter() - t0,
+                        kernel_load_s=baker.kernel_load_s,
                     ))
 
             result = baker.brick(start, stop, report)
@@ -802,6 +814,7 @@ def bake(
             "segments_traced": int(out["segments"].sum()),
             "rays_traced": int(out["sample_count"].sum()),
             "bake_seconds_this_run": elapsed,
+            "kernel_load_seconds": baker.kernel_load_s,
             "resumed_probes": resumed,
             "sky_only": not baker.has_geometry,
         },

@@ -308,6 +308,26 @@ def test_progress_is_reported_after_every_launch(cornell):
     assert seen[-1].rays_traced == grid.probe_count * 256
 
 
+def test_kernel_load_time_is_reported_apart_from_tracing(cornell, monkeypatch):
+    import warp as wp
+
+    events = []
+    real_load = wp.load_module
+    monkeypatch.setattr(wp, "load_module",
+                        lambda module, device=None: events.append(module.name) or real_load(module, device=device))
+    grid = ProbeGrid.fit(cornell, resolution=(2, 2, 2))
+    seen = []
+    vol = bake(cornell, grid, rays_per_probe=64, rays_per_pass=32, bounces=1,
+               progress=lambda p: (seen.append(p), events.append("progress")))
+    load_s = vol.metadata["kernel_load_seconds"]
+    assert 0.0 <= load_s <= vol.metadata["bake_seconds_this_run"]
+    assert {p.kernel_load_s for p in seen} == {load_s} and all(p.kernel_load_s <= p.elapsed_s for p in seen)
+    # the trace, accumulate and relocation modules are all loaded before the first report
+    before = events[:events.index("progress")]
+    assert any("bake_trace" in n for n in before) and any("bake_accumulate" in n for n in before)
+    assert any(n.endswith("kernels.bake") for n in before), before
+
+
 def test_resume_after_exception_in_progress_callback(cornell, tmp_path):
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
     opts = dict(rays_per_probe=128, rays_per_pass=32, bounces=2, order=1, seed=9)
@@ -435,6 +455,8 @@ def test_cli_resume_continues_an_interrupted_bake(tmp_path, capsys, cornell):
     args = ["bake", "cornell_box", "--resolution", "3", "2", "2", "--rays", "128", "--bounces", "2", "--order", "1",
             "--seed", "4", "--no-progress", "-o", str(out), "--resume"]
     assert main(args) == 0
+    (summary,) = capsys.readouterr().out.strip().splitlines()
+    assert summary.startswith(f"wrote {out}: 12 probes") and " M rays/s, " in summary
     assert_identical(ProbeVolume.load(out), bake(cornell, grid, **opts))
 
 

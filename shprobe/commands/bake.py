@@ -100,7 +100,8 @@ def run(args) -> int:
             bar = tqdm(total=grid.probe_count, unit="probe", desc=f"bake {scene.name or args.scene}",
                        dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.0f}/{total} probes [{elapsed}<{remaining}{postfix}]")
         bar.n = min(float(p.probes_done), float(p.probe_count))
-        rate = p.segments_traced / p.elapsed_s if p.elapsed_s > 0 else 0.0
+        tracing_s = p.elapsed_s - p.kernel_load_s  # compile time on a cold cache is not tracing
+        rate = p.segments_traced / tracing_s if tracing_s > 0 else 0.0
         bar.set_postfix_str(f"{rate / 1e6:.2f} M rays/s", refresh=False)
         bar.refresh()
 
@@ -137,9 +138,12 @@ def run(args) -> int:
     seconds = time.perf_counter() - t0
     states = np.bincount(volume.state, minlength=3)
     meta = volume.metadata
+    load_s = float(meta.get("kernel_load_seconds", 0.0))
+    tracing_s = max(float(meta.get("bake_seconds_this_run", seconds)) - load_s, 1e-9)
+    compiled = f" ({load_s:.1f} s of it loading kernels)" if load_s >= 0.05 * seconds and load_s >= 0.5 else ""
     print(
         f"wrote {path}: {volume.probe_count} probes {grid.resolution}, order {volume.order}, "
         f"{int(volume.sample_count.max())} rays/probe, {states[1]} relocated, {states[2]} invalid (dilated); "
-        f"{meta['segments_traced'] / max(seconds, 1e-9) / 1e6:.2f} M rays/s, {seconds:.1f} s"
+        f"{meta['segments_traced'] / tracing_s / 1e6:.2f} M rays/s, {seconds:.1f} s{compiled}"
     )
     return 0
