@@ -11,6 +11,7 @@ from shprobe import query, sh
 from shprobe.errors import InvalidArgumentError
 from shprobe.kernels import interpolate as kint
 
+from _cuda_build import build_ptx, can_build_cuda
 from _query_volumes import random_volume
 
 PLAIN = dict(validity=False, backface=False, visibility=False)
@@ -126,27 +127,14 @@ def test_row_loader_refuses_rows_it_cannot_read_as_quads():
     assert kint.row_loader(kint.vec8f) is kint.row_loader(kint.vec8f)  # one overload per row type
 
 
-def _can_build_cuda() -> bool:
-    if not hasattr(wp, "compile_aot_module"):
-        return False
-    wp.init()
-    try:
-        from warp._src.context import runtime
-    except ImportError:  # Warp releases before the _src layout
-        from warp.context import runtime
-    return getattr(runtime, "toolkit_version", None) is not None
-
-
 @pytest.mark.parametrize("order", [0, 2, 4])
 def test_tables_kernel_builds_for_cuda_with_vector_loads(tmp_path, order):
     """The CUDA side of :func:`kint.row_loader`, checked without a GPU: Warp's NVRTC builds the
     DDGI tables kernel for sm_90 and each corner row is read in 16-byte loads, a coefficient
     row only as far as its ``3 (order+1)^2`` floats."""
-    if not _can_build_cuda():
+    if not can_build_cuda():
         pytest.skip("this Warp has no CUDA compiler or no ahead-of-time build")
-    kernel = kint.irradiance_kernel(order, True, True, True)
-    (ptx,) = wp.compile_aot_module(kernel.module, arch=90, module_dir=tmp_path, use_ptx=True)
-    text = ptx.read_text()
+    text = build_ptx(kint.irradiance_kernel(order, True, True, True), tmp_path)
     quads = -(-3 * (order + 1) ** 2 // 4)
     # 12 vec8f cell rows of 2 quads each, then the eight corners' coefficient rows
     assert text.count("ld.global.nc.v4.f32") == kint.CELL_FIELDS * 2 + 8 * quads
