@@ -140,7 +140,7 @@ def run(args) -> int:
     meta = volume.metadata
     load_s = float(meta.get("kernel_load_seconds", 0.0))
     tracing_s = max(float(meta.get("bake_seconds_this_run", seconds)) - load_s, 1e-9)
-    compiled = f" ({load_s:.1f} s of it loading kernels)" if load_s >= 0.05 * seconds and load_s >= 0.5 else ""
+    compiled = f" ({load_s:.1f} s of it compiling kernels)" if load_s >= 0.05 * seconds and load_s >= 0.5 else ""
     print(
         f"wrote {path}: {volume.probe_count} probes {grid.resolution}, order {volume.order}, "
         f"{int(volume.sample_count.max())} rays/probe, {states[1]} relocated, {states[2]} invalid (dilated); "
