@@ -24,6 +24,7 @@ import statistics
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
 
 import numpy as np
 
@@ -90,8 +91,19 @@ def _replay(embree, log, threads: int) -> None:
             list(pool.map(run, log))
 
 
-def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, rng):
-    """Embree rays cast by one irradiance estimate, and ``[(threads, reference s, raw embreex s, pair ratios)]``.
+class Timing(NamedTuple):
+    """One thread count's figures: median seconds of each side and the ratio raw / reference."""
+
+    threads: int
+    reference_s: float
+    embree_s: float
+    ratio: float
+    """Median over the pairs of raw embreex time / reference time."""
+    pair_ratios: list[float]
+
+
+def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, rng) -> tuple[int, list[Timing]]:
+    """Embree rays cast by one irradiance estimate, and one :class:`Timing` per thread count.
 
     The reference runs once untimed (warm-up) and once with its Embree queries logged; the
     log is replayed on raw embreex at each thread count, so both sides trace the same rays.
@@ -120,9 +132,9 @@ def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, 
         _replay(prepared.embree, log, th)  # warm-up
         pairs = [(_seconds(lambda: shade(th)), _seconds(lambda: _replay(prepared.embree, log, th)))
                  for _ in range(repeats)]
-        t_ref = statistics.median(p[0] for p in pairs)
-        t_raw = statistics.median(p[1] for p in pairs)
-        timings.append((th, t_ref, t_raw, [raw / ref for ref, raw in pairs]))
+        ratios = [raw / ref for ref, raw in pairs]
+        timings.append(Timing(th, statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs),
+                              statistics.median(ratios), ratios))
     return est.rays, timings
 
 
@@ -148,12 +160,12 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
         rays, timings = _time_scene(load_scene(name), point_count, spp, thread_counts, repeats, rng)
         common = {"benchmark": "reference", "scene": name, "points": point_count, "spp": spp, "rays": rays,
                   "unit": "Mray/s"}
-        for th, t_ref, t_raw, ratios in timings:
-            records.append({**common, "impl": "embreex replay", "threads": th, "seconds": t_raw,
-                            "value": rays / t_raw / 1e6})
-            records.append({**common, "impl": "reference", "threads": th, "seconds": t_ref,
-                            "value": rays / t_ref / 1e6, "paths_per_s": point_count * spp / t_ref,
-                            "ratio_vs_embreex": statistics.median(ratios), "pair_ratios": ratios})
+        for t in timings:
+            records.append({**common, "impl": "embreex replay", "threads": t.threads, "seconds": t.embree_s,
+                            "value": rays / t.embree_s / 1e6})
+            records.append({**common, "impl": "reference", "threads": t.threads, "seconds": t.reference_s,
+                            "value": rays / t.reference_s / 1e6, "paths_per_s": point_count * spp / t.reference_s,
+                            "ratio_vs_embreex": t.ratio, "pair_ratios": t.pair_ratios})
     return records
 
 
@@ -173,14 +185,14 @@ def main(argv=None) -> int:
         scene = load(name)
         rays, timings = _time_scene(scene, point_count, spp, args.threads, repeats, rng)
         rows = [{
-            "threads": threads,
-            "reference_s": t_ref,
-            "embree_s": t_raw,
-            "reference_rays_per_s": rays / t_ref,
-            "embree_rays_per_s": rays / t_raw,
-            "paths_per_s": point_count * spp / t_ref,
-            "ratio": statistics.median(ratios),
-        } for threads, t_ref, t_raw, ratios in timings]
+            "threads": t.threads,
+            "reference_s": t.reference_s,
+            "embree_s": t.embree_s,
+            "reference_rays_per_s": rays / t.reference_s,
+            "embree_rays_per_s": rays / t.embree_s,
+            "paths_per_s": point_count * spp / t.reference_s,
+            "ratio": t.ratio,
+        } for t in timings]
         tables.append({"scene": name, "triangles": scene.triangle_count, "points": point_count, "spp": spp,
                        "rays": rays, "rows": rows})
         print(f"{name} ({scene.triangle_count} triangles): irradiance, {point_count} points x {spp} spp = "

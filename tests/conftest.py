@@ -1,4 +1,4 @@
-"""Shared fixtures: the device parameter, the HDRI folder, fixed seeds."""
+"""Shared fixtures: the device parameter, the CUDA compiler check, the HDRI folder, fixed seeds."""
 
 from __future__ import annotations
 
@@ -30,6 +30,15 @@ DEVICES = [
 def device(request) -> str:
     """Each test that takes ``device`` runs on the CPU and, where present, on CUDA."""
     return request.param
+
+
+@pytest.fixture
+def cuda_compiler() -> None:
+    """Skips the test where Warp cannot build CUDA modules ahead of time (no GPU is needed)."""
+    from _cuda_build import can_build_cuda
+
+    if not can_build_cuda():
+        pytest.skip("this Warp has no CUDA compiler or no ahead-of-time build")
 
 
 def hdri_dir() -> Path | None:

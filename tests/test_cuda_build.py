@@ -18,7 +18,7 @@ from shprobe.kernels import interpolate as kint
 from shprobe.kernels import shade as kshade
 from shprobe.kernels import sh as ksh
 
-from _cuda_build import build_ptx, can_build_cuda
+from _cuda_build import build_ptx
 
 #: One kernel of each module the library launches on CUDA (module-level kernels share their
 #: file's module; factory kernels are one module each), at the default SH order 2 and, for the
@@ -41,12 +41,6 @@ MODULES = {
     "DFG table": lambda: dfg.dfg_kernel,
     "input checks": lambda: checks.count_invalid_vec3,
 }
-
-
-@pytest.fixture(scope="module")
-def cuda_compiler():
-    if not can_build_cuda():
-        pytest.skip("this Warp has no CUDA compiler or no ahead-of-time build")
 
 
 @pytest.mark.parametrize("name", list(MODULES))

@@ -11,7 +11,7 @@ from shprobe import query, sh
 from shprobe.errors import InvalidArgumentError
 from shprobe.kernels import interpolate as kint
 
-from _cuda_build import build_ptx, can_build_cuda
+from _cuda_build import build_ptx
 from _query_volumes import random_volume
 
 PLAIN = dict(validity=False, backface=False, visibility=False)
@@ -128,12 +128,10 @@ def test_row_loader_refuses_rows_it_cannot_read_as_quads():
 
 
 @pytest.mark.parametrize("order", [0, 2, 4])
-def test_tables_kernel_builds_for_cuda_with_vector_loads(tmp_path, order):
+def test_tables_kernel_builds_for_cuda_with_vector_loads(cuda_compiler, tmp_path, order):
     """The CUDA side of :func:`kint.row_loader`, checked without a GPU: Warp's NVRTC builds the
     DDGI tables kernel for sm_90 and each corner row is read in 16-byte loads, a coefficient
     row only as far as its ``3 (order+1)^2`` floats."""
-    if not can_build_cuda():
-        pytest.skip("this Warp has no CUDA compiler or no ahead-of-time build")
     text = build_ptx(kint.irradiance_kernel(order, True, True, True), tmp_path)
     quads = -(-3 * (order + 1) ** 2 // 4)
     # 12 vec8f cell rows of 2 quads each, then the eight corners' coefficient rows

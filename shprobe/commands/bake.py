@@ -138,9 +138,9 @@ def run(args) -> int:
     seconds = time.perf_counter() - t0
     states = np.bincount(volume.state, minlength=3)
     meta = volume.metadata
-    load_s = float(meta.get("kernel_load_seconds", 0.0))
-    tracing_s = max(float(meta.get("bake_seconds_this_run", seconds)) - load_s, 1e-9)
-    compiled = f" ({load_s:.1f} s of it compiling kernels)" if load_s >= 0.05 * seconds and load_s >= 0.5 else ""
+    load_s = meta["kernel_load_seconds"]
+    tracing_s = max(meta["bake_seconds_this_run"] - load_s, 1e-9)
+    compiled = f" ({load_s:.1f} s of it compiling kernels)" if load_s >= 0.5 else ""  # a warm cache loads in ms
     print(
         f"wrote {path}: {volume.probe_count} probes {grid.resolution}, order {volume.order}, "
         f"{int(volume.sample_count.max())} rays/probe, {states[1]} relocated, {states[2]} invalid (dilated); "
