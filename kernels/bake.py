@@ -26,8 +26,9 @@ probe), so results do not depend on launch split or thread count.
 order**: the pass estimate ``(4 pi / N) sum_i L_i Y(w_i) + (1 / N) sum_ik V_ik Y(d_ik)``
 (unbiased under the random rotation) is added to per-probe float64 sums of the estimates
 and of their squares (the spread across passes gives the standard error), and likewise the
-order-1 SH of hit distance and squared hit distance. No float atomics, so the reductions
-are deterministic.
+order-1 SH of hit distance and squared hit distance. :func:`visibility_map_kernel` filters
+the same hit distances into each probe's octahedral map of distance moments (one thread per
+texel). No float atomics, so the reductions are deterministic.
 
 :func:`classify_kernel` and :func:`relocate_kernel` find probes inside geometry (more than
 ``backface_threshold`` of the first hits on back faces) and move them, DDGI's rule
@@ -56,6 +57,7 @@ from .scene import (
     surface_albedo,
     surface_emission,
 )
+from .octahedral import octahedral_texel_direction
 from .sh import sh_basis_func
 
 wp.set_module_options({"enable_backward": False})
@@ -435,6 +437,51 @@ def accumulate_kernel(order: int):
         segment_count[p] = segment_count[p] + segs
 
     return wp.kernel(accumulate, module="unique", enable_backward=False, name=f"bake_accumulate_o{ORDER}")
+
+
+@wp.kernel
+def visibility_map_kernel(
+    base: int,
+    slots: wp.array(dtype=wp.int32),
+    ray_count: int,
+    ray_base: int,
+    map_size: int,
+    sharpness: float,
+    min_cosine: float,
+    directions: wp.array(dtype=wp.vec3),
+    distance: wp.array(dtype=float),
+    map_sum: wp.array3d(dtype=wp.float64),
+):
+    """Kernel: one thread per (active probe, texel of its ``map_size x map_size`` octahedral map).
+
+    Adds one pass's rays to the texel's float64 sums ``map_sum[probe, texel]`` of
+    ``(w, w d, w d^2)``, ``w = cos^sharpness`` of the angle between the ray and the texel's
+    centre (DDGI's distance filter), for rays with ``cos > min_cosine``; rays in ray order,
+    one thread per texel, so the sums are deterministic. ``directions`` and ``distance`` are
+    :func:`trace_kernel`'s buffers (volume frame), the pass starting at ``ray_base``.
+    """
+    tid = base + wp.tid()
+    texels = map_size * map_size
+    slot = tid // texels
+    texel = tid - slot * texels
+    p = slots[slot]
+    row = texel // map_size
+    centre = octahedral_texel_direction(texel - row * map_size, row, map_size)
+    sw = float(0.0)
+    sd = float(0.0)
+    sd2 = float(0.0)
+    start = ray_base + slot * ray_count
+    for j in range(ray_count):
+        c = wp.dot(directions[start + j], centre)
+        if c > min_cosine:
+            w = wp.pow(c, sharpness)
+            t = distance[start + j]
+            sw += w
+            sd += w * t
+            sd2 += w * t * t
+    map_sum[p, texel, 0] = map_sum[p, texel, 0] + wp.float64(sw)
+    map_sum[p, texel, 1] = map_sum[p, texel, 1] + wp.float64(sd)
+    map_sum[p, texel, 2] = map_sum[p, texel, 2] + wp.float64(sd2)
 
 
 @wp.kernel

@@ -18,8 +18,10 @@ al., "Dynamic Diffuse Global Illumination with Ray-Traced Irradiance Fields", JC
      baked (relocated) position;
    * visibility: Chebyshev's bound ``sigma^2 / (sigma^2 + (r - mu)^2)`` cubed when the
      distance ``r = |x_c - p_b|`` exceeds the mean hit distance ``mu`` seen from the probe
-     towards ``p_b`` (``sigma^2 = |mu^2 - E[d^2]|``; both moments from the probe's
-     order-1 SH), floored at 0.05;
+     towards ``p_b`` (``sigma^2 = |mu^2 - E[d^2]|``), floored at 0.05. Both moments are a
+     bilinear lookup in the probe's octahedral distance map (:mod:`shprobe.kernels.octahedral`,
+     ``vol.map_size > 0``), which resolves a wall as a step in distance; volumes without
+     maps evaluate the probe's order-1 SH moments instead, which cannot;
 
    and, when back-face or visibility weighting is on, DDGI's small-weight crush
    (``w < 0.2`` becomes ``w^3 / 0.04``, after a floor of 1e-6) and a floor of
@@ -39,8 +41,9 @@ per-volume tables instead of the per-probe arrays, built once per uploaded volum
 (:meth:`shprobe.query.DeviceVolume.cells` and :meth:`~shprobe.query.DeviceVolume.irradiance_coefficients`):
 
 * ``cells`` (:data:`CELL_FIELDS` ``vec8f`` per lattice cell, :func:`cell_index`): the eight
-  corner probes' positions, validity multipliers and distance moments, corner-major, so a
-  point loads its cell with twelve contiguous vector loads and no gather;
+  corner probes' positions, validity multipliers and order-1 distance moments, corner-major,
+  so a point loads its cell with contiguous vector loads and no gather (the octahedral maps
+  are too large for the table: each corner's four texels are gathered from ``vol``);
 * ``coeffs`` (:func:`irradiance_vector_type`): each probe's coefficients already
   multiplied by the cosine-lobe factors ``A_l``, flattened (``k * 3 + channel``) and
   padded to a multiple of 8, so the eight corners blend as whole vectors and the basis
@@ -57,6 +60,7 @@ import functools
 
 import warp as wp
 
+from .octahedral import octahedral_lookup
 from .sh import cosine_lobe_factor, sh_basis_func, sh_vector_type
 
 wp.set_module_options({"enable_backward": False})
@@ -163,6 +167,10 @@ class VolumeData:
     """[probe_count, coeff_count] radiance SH (RGB), volume frame."""
     visibility: wp.array2d(dtype=wp.vec2)
     """[probe_count, 4] order-1 SH of (d, d^2), volume frame."""
+    visibility_map: wp.array(dtype=wp.vec2)
+    """[probe_count * (map_size + 2)^2] bordered octahedral maps of (d, d^2), volume frame."""
+    map_size: int
+    """Texels per side of the maps without their border; 0: no maps, ``visibility`` is used."""
     normal_bias: float
     view_bias: float
     use_validity: int
@@ -254,7 +262,7 @@ def _backface_lanes(px: vec8f, py: vec8f, pz: vec8f, pl: wp.vec3, nl: wp.vec3, n
 @wp.func
 def _visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, m0: vec8f, m1: vec8f, m2: vec8f, m3: vec8f,
                       s0: vec8f, s1: vec8f, s2: vec8f, s3: vec8f) -> vec8f:
-    """Chebyshev's visibility factor per corner (floored at :data:`VISIBILITY_FLOOR`).
+    """Chebyshev's visibility factor per corner from order-1 SH moments (the fallback without maps).
 
     ``m*`` / ``s*``: the corners' order-1 SH of the hit distance / squared hit distance.
     """
@@ -271,6 +279,31 @@ def _visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, m0: vec8f, m
     kdz = wp.cw_mul(qz, inv) * 0.48860251190291992
     mean = m0 * 0.28209479177387814 + wp.cw_mul(m1, kdy) + wp.cw_mul(m2, kdz) + wp.cw_mul(m3, kdx)
     mean2 = s0 * 0.28209479177387814 + wp.cw_mul(s1, kdy) + wp.cw_mul(s2, kdz) + wp.cw_mul(s3, kdx)
+    return _chebyshev_lanes(r, mean, mean2)
+
+
+@wp.func
+def _map_visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, maps: wp.array(dtype=wp.vec2),
+                          idx: vec8i, size: int) -> vec8f:
+    """Chebyshev's visibility factor per corner from the corners' octahedral distance maps."""
+    qx = vec8f(pb[0]) - px
+    qy = vec8f(pb[1]) - py
+    qz = vec8f(pb[2]) - pz
+    r = wp.cw_mul(qx, qx) + wp.cw_mul(qy, qy) + wp.cw_mul(qz, qz)
+    mean = vec8f()
+    mean2 = vec8f()
+    for c in range(8):
+        r[c] = wp.sqrt(r[c])
+        if r[c] > 0.0:  # else the point is at the probe, and visible whatever the map says
+            m = octahedral_lookup(maps, idx[c], size, wp.vec3(qx[c], qy[c], qz[c]))
+            mean[c] = m[0]
+            mean2[c] = m[1]
+    return _chebyshev_lanes(r, mean, mean2)
+
+
+@wp.func
+def _chebyshev_lanes(r: vec8f, mean: vec8f, mean2: vec8f) -> vec8f:
+    """``max(VISIBILITY_FLOOR, (sigma^2 / (sigma^2 + (r - mean)^2))^3)`` where ``r > mean``, else 1."""
     variance = wp.abs(wp.cw_mul(mean, mean) - mean2)
     v = r - mean
     cheb = wp.cw_div(variance, wp.max(variance + wp.cw_mul(v, v), vec8f(1.0e-30)))
@@ -298,6 +331,34 @@ def _normalised(w: vec8f) -> vec8f:
     if total > 0.0:
         return w * (1.0 / total)
     return w
+
+
+@wp.func
+def _sh_visibility_lanes(vol: VolumeData, idx: vec8i, px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3) -> vec8f:
+    """:func:`_visibility_lanes` with the corners' order-1 moments read from ``vol.visibility``."""
+    m0 = vec8f()
+    m1 = vec8f()
+    m2 = vec8f()
+    m3 = vec8f()
+    s0 = vec8f()
+    s1 = vec8f()
+    s2 = vec8f()
+    s3 = vec8f()
+    for c in range(8):
+        probe = idx[c]
+        c0 = vol.visibility[probe, 0]
+        c1 = vol.visibility[probe, 1]
+        c2 = vol.visibility[probe, 2]
+        c3 = vol.visibility[probe, 3]
+        m0[c] = c0[0]
+        m1[c] = c1[0]
+        m2[c] = c2[0]
+        m3[c] = c3[0]
+        s0[c] = c0[1]
+        s1[c] = c1[1]
+        s2[c] = c2[1]
+        s3[c] = c3[1]
+    return _visibility_lanes(px, py, pz, pb, m0, m1, m2, m3, s0, s1, s2, s3)
 
 
 @wp.func
@@ -341,39 +402,22 @@ def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
         if vol.use_backface != 0:
             shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
         if vol.use_visibility != 0:
-            m0 = vec8f()
-            m1 = vec8f()
-            m2 = vec8f()
-            m3 = vec8f()
-            s0 = vec8f()
-            s1 = vec8f()
-            s2 = vec8f()
-            s3 = vec8f()
-            for c in range(8):
-                probe = idx[c]
-                c0 = vol.visibility[probe, 0]
-                c1 = vol.visibility[probe, 1]
-                c2 = vol.visibility[probe, 2]
-                c3 = vol.visibility[probe, 3]
-                m0[c] = c0[0]
-                m1[c] = c1[0]
-                m2[c] = c2[0]
-                m3[c] = c3[0]
-                s0[c] = c0[1]
-                s1[c] = c1[1]
-                s2[c] = c2[1]
-                s3[c] = c3[1]
-            shape = wp.cw_mul(shape, _visibility_lanes(px, py, pz, pb, m0, m1, m2, m3, s0, s1, s2, s3))
+            if vol.map_size > 0:
+                shape = wp.cw_mul(shape, _map_visibility_lanes(px, py, pz, pb, vol.visibility_map, idx, vol.map_size))
+            else:
+                shape = wp.cw_mul(shape, _sh_visibility_lanes(vol, idx, px, py, pz, pb))
         w = wp.cw_mul(w, _crushed(shape))
     return idx, _normalised(w)
 
 
 @functools.lru_cache(maxsize=None)
-def corner_weights_func(validity: bool, backface: bool, visibility: bool):
+def corner_weights_func(validity: bool, backface: bool, visibility: bool, octahedral: bool = False):
     """``@wp.func (vol, cells, p, nl, wo) -> (vec8i, vec8f)``: :func:`corner_weights_local` with the
     switches fixed at build time and the corner data read from a ``cells`` table (``[cell_count *
-    CELL_FIELDS] vec8f``, see :data:`CELL_FIELDS`); ``vol.use_*`` are not read."""
-    validity, backface, visibility = bool(validity), bool(backface), bool(visibility)
+    CELL_FIELDS] vec8f``, see :data:`CELL_FIELDS`); ``vol.use_*`` are not read. ``octahedral``:
+    the visibility moments come from ``vol.visibility_map`` (which must then have ``map_size > 0``)
+    instead of the table's order-1 rows."""
+    validity, backface, visibility, octahedral = bool(validity), bool(backface), bool(visibility), bool(octahedral)
     shaped = backface or visibility
     load_cell = row_loader(vec8f)
     CELL_QUADS = 2  # a cell row is read whole: 8 floats
@@ -393,7 +437,9 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool):
             shape = vec8f(1.0)
             if wp.static(backface):
                 shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
-            if wp.static(visibility):
+            if wp.static(visibility and octahedral):
+                shape = wp.cw_mul(shape, _map_visibility_lanes(px, py, pz, pb, vol.visibility_map, idx, vol.map_size))
+            if wp.static(visibility and not octahedral):
                 vis = _visibility_lanes(px, py, pz, pb,
                                         load_cell(cells, row + 4, CELL_QUADS), load_cell(cells, row + 5, CELL_QUADS),
                                         load_cell(cells, row + 6, CELL_QUADS), load_cell(cells, row + 7, CELL_QUADS),
@@ -406,7 +452,7 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool):
         # else: plain trilinear weights, which sum to 1 up to rounding
         return idx, w
 
-    return wp.func(weights, name=f"corner_weights_v{int(validity)}b{int(backface)}s{int(visibility)}")
+    return wp.func(weights, name=f"corner_weights_v{int(validity)}b{int(backface)}s{int(visibility)}o{int(octahedral)}")
 
 
 @functools.lru_cache(maxsize=None)
@@ -484,9 +530,11 @@ def _query_directions(vol: VolumeData, normals: wp.array(dtype=wp.vec3), view_di
 
 
 @functools.lru_cache(maxsize=None)
-def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, visibility: bool = True):
+def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, visibility: bool = True,
+                      octahedral: bool = False):
     """Kernel ``(base, vol, cells, coeffs, points [N] vec3, normals [N] vec3, view_dirs [N or 1] vec3, has_view)
-    -> (out [N] vec3)``, with the given weights (``vol.use_*`` are not read).
+    -> (out [N] vec3)``, with the given weights (``vol.use_*`` are not read; ``octahedral``: visibility
+    from the volume's octahedral maps, see :func:`corner_weights_func`).
 
     Irradiance ``E(n) = sum_lm Y_lm(R^T n) sum_c w_c A_l L_c,lm`` of the blended probes, W/m^2:
     ``cells`` is the volume's corner table (:data:`CELL_FIELDS`; any ``vec8f`` array when
@@ -495,7 +543,7 @@ def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, 
     """
     K = (int(order) + 1) ** 2
     basis = sh_basis_func(order)
-    weights = corner_weights_func(validity, backface, visibility)
+    weights = corner_weights_func(validity, backface, visibility, octahedral)
     vec_t = irradiance_vector_type(order)
     load_coeffs = row_loader(vec_t)
     COEFF_QUADS = (3 * K + 3) // 4
@@ -524,7 +572,7 @@ def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, 
             e += wp.vec3(acc[3 * k], acc[3 * k + 1], acc[3 * k + 2]) * y[k]
         out[i] = e
 
-    tag = f"v{int(bool(validity))}b{int(bool(backface))}s{int(bool(visibility))}"
+    tag = f"v{int(bool(validity))}b{int(bool(backface))}s{int(bool(visibility))}o{int(bool(octahedral))}"
     return wp.kernel(query_irradiance, module="unique", enable_backward=False, name=f"query_irradiance_o{order}_{tag}")
 
 

@@ -59,8 +59,13 @@ __all__ = ["BakeSettings", "BakeProgress", "BakeInterrupted", "bake", "dilate", 
 CPU_BVH_LEAF_SIZE = 3
 
 CHECKPOINT_FORMAT = "shprobe.bake_checkpoint"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 MAX_BAKE_ORDER = 8
+#: Default texels per side of the octahedral visibility maps (docs/accuracy.md has the measurements).
+DEFAULT_VISIBILITY_MAP_SIZE = 16
+MAX_VISIBILITY_MAP_SIZE = 64
+#: Texels of the visibility map take rays within this cosine lobe weight of their centre.
+VISIBILITY_LOBE_CUTOFF = 1.0e-3
 
 
 #: Most rays one probe may take (2**26): per-probe counters are int32, and more is never useful.
@@ -103,6 +108,12 @@ class BakeSettings:
     """How far past the back face a probe is moved, as a fraction of the smallest spacing."""
     visibility_max_distance: float | None = None
     """Distance recorded for misses and clamp of hit distances, metres; None: 1.5 x the cell diagonal."""
+    visibility_map_size: int = DEFAULT_VISIBILITY_MAP_SIZE
+    """Texels per side of each probe's octahedral map of hit-distance moments (stored with a
+    one-texel border); 0: no map, the blend falls back to the order-1 SH moments."""
+    visibility_sharpness: float = 50.0
+    """Exponent of the cosine lobe that filters hit distances into the map's texels (DDGI's
+    distance exponent; 50 is a lobe about 10 degrees wide at half weight)."""
 
     def __post_init__(self):
         def check_int(name, lo, hi=None):
@@ -123,13 +134,17 @@ class BakeSettings:
         check_int("russian_roulette_start", 1)
         check_int("relocation_rays", 1, 1 << 16)
         check_int("relocation_iterations", 0, 64)
+        check_int("visibility_map_size", 0, MAX_VISIBILITY_MAP_SIZE)
+        if self.visibility_map_size == 1:
+            raise InvalidArgumentError("visibility_map_size", "must be 0 (no map) or at least 2 texels per side, got 1")
         for name, lo, hi in (
             ("backface_threshold", 0.0, 1.0),
             ("max_offset", 0.0, 0.5),
             ("relocation_clearance", 0.0, 0.5),
+            ("visibility_sharpness", 1.0, 1.0e4),
         ):
             v = float(getattr(self, name))
-            if not lo <= v <= hi:
+            if not lo <= v <= hi:  # NaN fails too
                 raise InvalidArgumentError(name, f"must lie in [{lo}, {hi}], got {v}")
             object.__setattr__(self, name, v)
         for name in ("target_error", "ray_epsilon", "visibility_max_distance"):
@@ -252,7 +267,7 @@ class _Checkpoint:
     """A directory of finished bricks: ``manifest.json`` plus ``brick_<start>_<stop>.npz`` files."""
 
     FIELDS = ("coefficients", "standard_error", "sample_count", "state", "offsets", "backface_fraction",
-              "visibility", "segments", "passes")
+              "visibility", "segments", "passes")  # and "visibility_map" when the settings ask for one
 
     def __init__(self, path: Path, manifest: dict):
         self.path = Path(path)
@@ -277,7 +292,8 @@ class _Checkpoint:
                 arrays, meta = read_npz(f, expect_format=CHECKPOINT_FORMAT, expect_version=CHECKPOINT_VERSION)
                 start, stop = int(meta["start"]), int(meta["stop"])
                 n = stop - start
-                for name in cls.FIELDS:
+                fields = cls.FIELDS + (("visibility_map",) if manifest["settings"].get("visibility_map_size") else ())
+                for name in fields:
                     if name not in arrays or arrays[name].shape[:1] != (n,):
                         raise VolumeFormatError(f, f"brick array {name!r} missing or of the wrong length")
                 bricks.append((start, stop, arrays))
@@ -385,8 +401,8 @@ class _Baker:
         # reported apart from tracing time and never lands inside a brick.
         t_load = time.perf_counter()
         modules = [self.trace.module, self.accumulate.module]
-        if self.has_geometry:
-            modules.append(kb.relocate_kernel.module)
+        if self.has_geometry or settings.visibility_map_size:
+            modules.append(kb.relocate_kernel.module)  # classify, relocate and visibility_map_kernel
         for module in modules:
             wp.load_module(module, device=device)
         self.kernel_load_s = time.perf_counter() - t_load
@@ -504,18 +520,33 @@ class _Baker:
             fit = min(fit, self.max_passes_per_launch)
         return int(max(1, min(last - first, fit)))
 
-    def brick(self, start: int, stop: int, report: Callable[[float], None]) -> dict:
-        """Bake probes ``start .. stop-1``: the per-probe result arrays of the brick."""
+    def brick(self, start: int, stop: int, report: Callable[[float], None], points: np.ndarray | None = None) -> dict:
+        """Bake probes ``start .. stop-1``: the per-probe result arrays of the brick.
+
+        ``points`` ``[stop - start, 3]`` (world, metres): bake there instead of at the grid's
+        lattice points, as given (no inside test or relocation); random keys still use the
+        indices ``start .. stop-1``.
+        """
         s, dev = self.s, self.device
         n = stop - start
         nc = s.coeff_count
-        lattice = self.grid.positions(np.arange(start, stop)).astype(np.float64)
-        offsets, states, class_fraction = self._relocate(start, lattice)
+        if points is None:
+            lattice = self.grid.positions(np.arange(start, stop)).astype(np.float64)
+            offsets, states, class_fraction = self._relocate(start, lattice)
+        else:
+            lattice = np.asarray(points, dtype=np.float64).reshape(n, 3)
+            offsets = np.zeros((n, 3), dtype=np.float32)
+            states = np.full(n, ProbeState.VALID, dtype=np.uint8)
+            class_fraction = np.zeros(n, dtype=np.float32)
         positions = self._arr((lattice + offsets).astype(np.float32), wp.vec3)
 
         coeff_sum = wp.zeros((n, nc, 3), dtype=wp.float64, device=dev)
         coeff_sq = wp.zeros((n, nc, 3), dtype=wp.float64, device=dev)
         vis_sum = wp.zeros((n, cv.coeff_count(VISIBILITY_ORDER), 2), dtype=wp.float64, device=dev)
+        map_size = s.visibility_map_size
+        if map_size:
+            map_sum = wp.zeros((n, map_size * map_size, 3), dtype=wp.float64, device=dev)
+            min_cosine = float(VISIBILITY_LOBE_CUTOFF ** (1.0 / s.visibility_sharpness))
         back_count = wp.zeros(n, dtype=wp.int32, device=dev)
         pass_count = wp.zeros(n, dtype=wp.int32, device=dev)
         seg_count = wp.zeros(n, dtype=wp.int64, device=dev)
@@ -549,6 +580,10 @@ class _Baker:
                              [slots, rays, g * a * rays, weight, 1.0 / rays, dirs, rad, dist, back, segs, light_dirs,
                               light_vals],
                              [coeff_sum, coeff_sq, vis_sum, back_count, pass_count, seg_count], min_chunk=8)
+                if map_size:
+                    self._launch(self.kb.visibility_map_kernel, a * map_size * map_size,
+                                 [slots, rays, g * a * rays, map_size, float(s.visibility_sharpness), min_cosine,
+                                  dirs, dist], [map_sum], min_chunk=256)
             self.rays_traced += need
             k += group
             if self.live_stats:
@@ -567,6 +602,7 @@ class _Baker:
         if baked.any():
             stderr[baked] = _stderr(csum[baked], csq[baked], passes[baked][:, None, None])
         visibility = vis_sum.numpy() / safe
+        maps = {} if not map_size else {"visibility_map": _finish_visibility_maps(map_sum.numpy(), visibility, map_size)}
         ray_count = passes * rays
         backface = np.where(baked, back_count.numpy() / np.maximum(ray_count, 1), class_fraction)
         segments = seg_count.numpy()
@@ -580,9 +616,30 @@ class _Baker:
             "offsets": offsets.astype(np.float32),
             "backface_fraction": backface.astype(np.float32),
             "visibility": visibility.astype(np.float32),
+            **maps,
             "segments": segments.astype(np.int64),
             "passes": passes.astype(np.int32),
         }
+
+
+def _finish_visibility_maps(sums: np.ndarray, moments_sh: np.ndarray, size: int) -> np.ndarray:
+    """Bordered maps ``[n, size + 2, size + 2, 2]`` float32 of mean and mean squared hit distance.
+
+    ``sums`` ``[n, size * size, 3]``: the texels' filtered ``(w, w d, w d^2)``; a texel that no
+    ray reached (or an unbaked probe) takes the order-1 SH moments ``moments_sh [n, 4, 2]``
+    along its centre.
+    """
+    n = sums.shape[0]
+    weight = sums[..., 0:1]
+    reached = weight > 0.0
+    filtered = sums[..., 1:3] / np.where(reached, weight, 1.0)
+    if not reached.all():
+        from .sh import eval_basis_f64
+
+        y1 = eval_basis_f64(cv.octahedral_texel_directions(size).reshape(-1, 3), VISIBILITY_ORDER)  # [T, 4]
+        fallback = np.einsum("tk,nkm->ntm", y1, moments_sh)
+        filtered = np.where(reached, filtered, fallback)
+    return cv.octahedral_add_border(filtered.reshape(n, size, size, 2)).astype(np.float32)
 
 
 def _stderr(csum: np.ndarray, csq: np.ndarray, passes) -> np.ndarray:
@@ -614,8 +671,9 @@ def _physical_memory() -> int | None:
         return None
 
 
-def _result_layout(coeff_count: int) -> dict[str, tuple[tuple[int, ...], type]]:
+def _result_layout(coeff_count: int, map_size: int = 0) -> dict[str, tuple[tuple[int, ...], type]]:
     """The bake's per-probe host arrays: name -> (shape after the probe axis, dtype)."""
+    maps = {"visibility_map": ((map_size + 2, map_size + 2, 2), np.float32)} if map_size else {}
     return {
         "coefficients": ((coeff_count, 3), np.float32),
         "standard_error": ((coeff_count, 3), np.float32),
@@ -624,15 +682,17 @@ def _result_layout(coeff_count: int) -> dict[str, tuple[tuple[int, ...], type]]:
         "offsets": ((3,), np.float32),
         "backface_fraction": ((), np.float32),
         "visibility": ((cv.coeff_count(VISIBILITY_ORDER), 2), np.float32),
+        **maps,
         "segments": ((), np.int64),
         "passes": ((), np.int32),
     }
 
 
-def _check_volume_fits(probe_count: int, coeff_count: int) -> None:
+def _check_volume_fits(probe_count: int, coeff_count: int, map_size: int) -> None:
     """Refuse, before anything is written, a grid whose volume cannot fit this machine's memory."""
     # the bake's per-probe host arrays, held twice while the volume is assembled
-    per_probe = sum(int(np.prod(tail)) * np.dtype(dtype).itemsize for tail, dtype in _result_layout(coeff_count).values())
+    layout = _result_layout(coeff_count, map_size)
+    per_probe = sum(int(np.prod(tail)) * np.dtype(dtype).itemsize for tail, dtype in layout.values())
     need = 2 * probe_count * per_probe
     have = _physical_memory()
     if have is not None and need > have:
@@ -726,7 +786,7 @@ def bake(
     }
     if resume and checkpoint is None:
         raise InvalidArgumentError("resume", "needs a checkpoint directory")
-    _check_volume_fits(n, s.coeff_count)
+    _check_volume_fits(n, s.coeff_count, s.visibility_map_size)
     ckpt, done_bricks = (None, [])
     if checkpoint is not None:
         ckpt, done_bricks = _Checkpoint.open(checkpoint, json.loads(json.dumps(manifest)), resume=resume)
@@ -736,7 +796,8 @@ def bake(
     baker.live_stats = progress is not None
     baker.max_passes_per_launch = None if passes_per_launch is None else int(passes_per_launch)
     nc = s.coeff_count
-    out = {name: np.zeros((n, *tail), dtype) for name, (tail, dtype) in _result_layout(nc).items()}
+    layout = _result_layout(nc, s.visibility_map_size)
+    out = {name: np.zeros((n, *tail), dtype) for name, (tail, dtype) in layout.items()}
     done = np.zeros(n, dtype=bool)
     for start, stop, arrays in done_bricks:
         if stop > n or start < 0 or stop <= start:
@@ -787,7 +848,8 @@ def bake(
 
     valid = out["state"] != ProbeState.INVALID
     if not valid.all():
-        filled = dilate(grid, valid, {k: out[k] for k in ("coefficients", "standard_error", "visibility")})
+        fields = [k for k in ("coefficients", "standard_error", "visibility", "visibility_map") if k in out]
+        filled = dilate(grid, valid, {k: out[k] for k in fields})
         if not filled.all():
             # no valid probe anywhere to fill from: leave zeros, the state says INVALID
             pass
@@ -802,6 +864,7 @@ def bake(
         offsets=out["offsets"],
         backface_fraction=out["backface_fraction"],
         visibility=out["visibility"],
+        visibility_map=out.get("visibility_map"),
         visibility_max_distance=baker.max_distance,
         settings=s.to_dict(),
         scene_fingerprint=fingerprint,

@@ -52,8 +52,26 @@ Texel ``(i, j)`` covers the exact solid angle
 Rotating an environment by ``rotation`` radians about +y turns every direction by
 ``R_y(rotation)`` (right-handed, counter-clockwise seen from above).
 
+Octahedral maps
+---------------
+Per-probe direction maps (the hit-distance moments of the visibility test) use the
+octahedral parametrisation of Z. H. Cigolle et al., "A Survey of Efficient Representations
+for Independent Unit Vectors" (JCGT 3(2), 2014), as DDGI does (Majercik et al., JCGT 8(2),
+2019), in the probe volume's frame with **z** as the pole:
+
+    o = (x, y) / (|x| + |y| + |z|);   for z < 0:  o = (1 - |o_y|, 1 - |o_x|) * sign(o)
+
+(``sign(0) = +1``), so ``o`` covers ``[-1, 1]^2``: the centre is +z, the four corners -z.
+An ``N x N`` map ``[N, N, C]`` has texel ``[j, i]`` (row ``j`` along ``o_y``, column
+``i`` along ``o_x``) centred at ``o = (2 (i + 0.5) / N - 1, 2 (j + 0.5) / N - 1)``. It is
+stored with a one-texel border, ``[N + 2, N + 2, C]``, that repeats the texels across the
+map's folds (each edge mirrored about its middle, each corner the opposite corner), so a
+bilinear lookup at ``x = (o_x + 1) N / 2 + 0.5`` (and likewise ``y``) in the bordered map
+never reads outside it and is continuous across the folds.
+
 Everything here is float64 numpy; the Warp kernels mirror it in
-:mod:`shprobe.kernels.latlong`, and ``tests/test_conventions.py`` pins both.
+:mod:`shprobe.kernels.latlong` and :mod:`shprobe.kernels.octahedral`, and
+``tests/test_conventions.py`` pins both.
 """
 
 from __future__ import annotations
@@ -72,6 +90,11 @@ __all__ = [
     "rotation_y",
     "luminance",
     "LUMINANCE_WEIGHTS",
+    "octahedral_encode",
+    "octahedral_decode",
+    "octahedral_texel_directions",
+    "octahedral_add_border",
+    "octahedral_sample",
 ]
 
 UP = np.array([0.0, 1.0, 0.0])
@@ -140,3 +163,64 @@ def rotation_y(angle: float) -> np.ndarray:
 def luminance(rgb) -> np.ndarray:
     """Relative luminance ``[...]`` of linear RGB ``[..., 3]``."""
     return np.asarray(rgb, dtype=np.float64) @ LUMINANCE_WEIGHTS
+
+
+def _sign_not_zero(x: np.ndarray) -> np.ndarray:
+    return np.where(x >= 0.0, 1.0, -1.0)
+
+
+def octahedral_encode(dirs) -> np.ndarray:
+    """Octahedral coordinates ``[..., 2]`` in ``[-1, 1]^2`` of directions ``[..., 3]`` (need not be unit)."""
+    d = np.asarray(dirs, dtype=np.float64)
+    o = d[..., :2] / np.sum(np.abs(d), axis=-1, keepdims=True)
+    folded = (1.0 - np.abs(o[..., ::-1])) * _sign_not_zero(o)
+    return np.where(d[..., 2:3] < 0.0, folded, o)
+
+
+def octahedral_decode(coords) -> np.ndarray:
+    """Unit directions ``[..., 3]`` of octahedral coordinates ``[..., 2]`` (inverse of :func:`octahedral_encode`)."""
+    o = np.asarray(coords, dtype=np.float64)
+    z = 1.0 - np.abs(o[..., 0]) - np.abs(o[..., 1])
+    xy = np.where((z < 0.0)[..., None], (1.0 - np.abs(o[..., ::-1])) * _sign_not_zero(o), o)
+    d = np.concatenate([xy, z[..., None]], axis=-1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def octahedral_texel_directions(size: int) -> np.ndarray:
+    """Directions ``[size, size, 3]`` of the texel centres of an unbordered ``size x size`` map."""
+    c = 2.0 * (np.arange(size) + 0.5) / size - 1.0
+    ox, oy = np.meshgrid(c, c)  # [j, i]: row j along o_y, column i along o_x
+    return octahedral_decode(np.stack([ox, oy], axis=-1))
+
+
+def octahedral_add_border(maps) -> np.ndarray:
+    """Maps ``[..., N, N, C]`` with the one-texel fold border added: ``[..., N + 2, N + 2, C]``."""
+    m = np.asarray(maps)
+    n = m.shape[-2]
+    out = np.empty(m.shape[:-3] + (n + 2, n + 2, m.shape[-1]), dtype=m.dtype)
+    out[..., 1:-1, 1:-1, :] = m
+    out[..., 0, 1:-1, :] = m[..., 0, ::-1, :]  # top row: the first row mirrored
+    out[..., -1, 1:-1, :] = m[..., -1, ::-1, :]  # bottom row
+    out[..., 1:-1, 0, :] = m[..., ::-1, 0, :]  # left column: the first column mirrored
+    out[..., 1:-1, -1, :] = m[..., ::-1, -1, :]  # right column
+    out[..., 0, 0, :] = m[..., -1, -1, :]  # corners: the opposite corner
+    out[..., 0, -1, :] = m[..., -1, 0, :]
+    out[..., -1, 0, :] = m[..., 0, -1, :]
+    out[..., -1, -1, :] = m[..., 0, 0, :]
+    return out
+
+
+def octahedral_sample(maps, index, dirs) -> np.ndarray:
+    """Bilinear lookup ``[M, C]`` in bordered maps ``[P, N + 2, N + 2, C]``: map ``index[m]`` along ``dirs[m]``."""
+    maps = np.asarray(maps, dtype=np.float64)
+    n = maps.shape[-2] - 2
+    o = octahedral_encode(dirs)
+    x = (o[..., 0] + 1.0) * (0.5 * n) + 0.5
+    y = (o[..., 1] + 1.0) * (0.5 * n) + 0.5
+    x0 = np.clip(np.floor(x).astype(np.int64), 0, n)
+    y0 = np.clip(np.floor(y).astype(np.int64), 0, n)
+    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
+    p = np.asarray(index, dtype=np.int64)
+    top = maps[p, y0, x0] * (1.0 - fx) + maps[p, y0, x0 + 1] * fx
+    bottom = maps[p, y0 + 1, x0] * (1.0 - fx) + maps[p, y0 + 1, x0 + 1] * fx
+    return top * (1.0 - fy) + bottom * fy

@@ -91,6 +91,12 @@ class DeviceVolume:
         self.coefficients = wp.array(coeffs.reshape(n, volume.coeff_count, 3), dtype=wp.vec3, device=dev)
         vis = np.ascontiguousarray(volume.visibility, dtype=np.float32)
         self.visibility = wp.array(vis.reshape(n, cv.coeff_count(VISIBILITY_ORDER), 2), dtype=wp.vec2, device=dev)
+        self.map_size = volume.visibility_map_size
+        if self.map_size:
+            maps = np.ascontiguousarray(volume.visibility_map, dtype=np.float32).reshape(-1, 2)
+        else:
+            maps = np.zeros((1, 2), np.float32)  # the kernels read no map when map_size is 0
+        self.visibility_map = wp.array(maps, dtype=wp.vec2, device=dev)
         self.to_local = wp.mat33(*grid.rotation.T.astype(np.float32).reshape(-1))
         self.origin = wp.vec3(*grid.origin.astype(np.float32))
         self.inv_spacing = wp.vec3(*(1.0 / grid.spacing).astype(np.float32))
@@ -156,6 +162,8 @@ class DeviceVolume:
         d.probe_valid = self.probe_valid
         d.coefficients = self.coefficients
         d.visibility = self.visibility
+        d.visibility_map = self.visibility_map
+        d.map_size = int(self.map_size)
         d.normal_bias = float(normal_bias)
         d.view_bias = float(view_bias)
         d.use_validity = int(bool(validity))
@@ -179,7 +187,8 @@ def _upload_cache(volume: ProbeVolume) -> dict:
 def _fingerprint(volume: ProbeVolume) -> tuple:
     # The arrays themselves, compared by identity: assigning a new array re-uploads, editing one
     # in place does not. Held (not their ids) so a freed array's id reused by a new one cannot match.
-    return (volume.grid, volume.order, volume.coefficients, volume.offsets, volume.state, volume.visibility)
+    return (volume.grid, volume.order, volume.coefficients, volume.offsets, volume.state, volume.visibility,
+            volume.visibility_map)
 
 
 def _same_fingerprint(a: tuple, b: tuple) -> bool:
@@ -421,7 +430,7 @@ def irradiance(
     # kernels.interpolate.probe_irradiance_kernel; bench_query times both on CUDA)
     use_tables = not dev.is_cuda if LAYOUT is None else LAYOUT == "tables"
     if use_tables:
-        kernel = kint.irradiance_kernel(dv.order, validity, backface, visibility)
+        kernel = kint.irradiance_kernel(dv.order, validity, backface, visibility, visibility and dv.map_size > 0)
     else:
         kernel = kint.probe_irradiance_kernel(dv.order)
     if count == 0:
@@ -487,9 +496,7 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
             r = np.linalg.norm(to_point, axis=2)
             d = to_point / np.where(r > 0, r, 1.0)[..., None]
             local = d @ grid.rotation  # rows: R^T d
-            y = np.stack([np.full(r.shape, 0.28209479177387814), 0.48860251190291992 * local[..., 1],
-                          0.48860251190291992 * local[..., 2], 0.48860251190291992 * local[..., 0]], axis=-1)
-            moments = np.einsum("nck,nckm->ncm", y, vol.visibility[idx].astype(np.float64))
+            moments = _distance_moments_f64(vol, idx, local, r)
             mean, mean2 = moments[..., 0], moments[..., 1]
             variance = np.abs(mean * mean - mean2)
             dev = r - mean
@@ -505,6 +512,19 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
     total = w.sum(axis=1, keepdims=True)
     w = np.where(total > 0, w / np.where(total > 0, total, 1.0), w)
     return idx, w
+
+
+def _distance_moments_f64(vol: ProbeVolume, idx: np.ndarray, local: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Mean and mean squared hit distance ``[N, 8, 2]`` of probes ``idx [N, 8]`` along unit
+    volume-frame directions ``local [N, 8, 3]`` (at distances ``r [N, 8]``; none is looked up at 0)."""
+    if vol.visibility_map is None:
+        y = np.stack([np.full(r.shape, 0.28209479177387814), 0.48860251190291992 * local[..., 1],
+                      0.48860251190291992 * local[..., 2], 0.48860251190291992 * local[..., 0]], axis=-1)
+        return np.einsum("nck,nckm->ncm", y, vol.visibility[idx].astype(np.float64))
+    away = (r > 0)[..., None]
+    dirs = np.where(away, local, np.array([0.0, 0.0, 1.0]))
+    moments = cv.octahedral_sample(vol.visibility_map, idx.reshape(-1), dirs.reshape(-1, 3))
+    return np.where(away, moments.reshape(*idx.shape, 2), 0.0)
 
 
 def irradiance_f64(volume, points, normals, **options) -> np.ndarray:

@@ -15,16 +15,22 @@ A :class:`ProbeVolume` holds, for every probe of a :class:`~shprobe.grid.ProbeGr
 * ``offsets`` ``[probe_count, 3]``: world-space displacement from the lattice point to where
   the probe was baked (zero unless relocated);
 * ``backface_fraction`` ``[probe_count]``: share of the probe's first rays that hit back faces;
-* ``visibility`` ``[probe_count, 4, 2]``: order-1 SH projections (in the volume's frame) of
-  the hit distance ``d(w)`` (``[..., 0]``) and its square (``[..., 1]``) about the
-  baked position, each miss counted as ``visibility_max_distance``. ``mean_distance`` and
-  ``mean_square_distance`` evaluate them; DDGI's Chebyshev visibility test reads both.
+* ``visibility_map`` ``[probe_count, N + 2, N + 2, 2]`` (or None): octahedral maps (volume
+  frame, a one-texel fold border; :mod:`shprobe.conventions`) of the mean hit distance
+  ``d(w)`` (``[..., 0]``) and its mean square (``[..., 1]``) about the baked position, as
+  DDGI stores them: each texel the cosine-lobe-filtered mean over the rays around its
+  centre, each miss counted as ``visibility_max_distance``. The blend's Chebyshev
+  visibility test reads both, bilinearly;
+* ``visibility`` ``[probe_count, 4, 2]``: order-1 SH projections of the same two moments,
+  the visibility test's fallback for volumes without maps (files of format version 1, or
+  bakes with ``visibility_map_size=0``). ``mean_distance`` and ``mean_square_distance``
+  evaluate whichever the volume uses.
 
 File format
 -----------
 One ``.npz`` (``numpy.savez_compressed``, no pickles) holding the arrays above under those
 names plus ``metadata``, a 0-d unicode array of JSON: ``format`` ("shprobe.probe_volume"),
-``format_version``, ``conventions``, versions of shprobe and Warp, the grid, ``order``, the
+``format_version`` (2; version 1 files, which have no ``visibility_map``, still load), ``conventions``, versions of shprobe and Warp, the grid, ``order``, the
 bake settings and the scene fingerprint. :meth:`ProbeVolume.load` checks all of it and
 raises :class:`~shprobe.errors.VolumeFormatError` naming the file when anything is off.
 """
@@ -50,7 +56,9 @@ from .grid import ProbeGrid
 __all__ = ["ProbeState", "ProbeVolume", "FORMAT_NAME", "FORMAT_VERSION", "VISIBILITY_ORDER"]
 
 FORMAT_NAME = "shprobe.probe_volume"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Format versions :meth:`ProbeVolume.load` reads (1: no visibility maps).
+READABLE_VERSIONS = (1, 2)
 #: SH order of the stored hit-distance moments.
 VISIBILITY_ORDER = 1
 
@@ -97,8 +105,9 @@ def write_npz(path, arrays: dict[str, np.ndarray], metadata: dict, *, compress: 
     return Path(path)
 
 
-def read_npz(path, *, expect_format: str, expect_version: int) -> tuple[dict[str, np.ndarray], dict]:
-    """Arrays and metadata of a file written by :func:`write_npz`, with format checks."""
+def read_npz(path, *, expect_format: str, expect_version: int | tuple[int, ...]) -> tuple[dict[str, np.ndarray], dict]:
+    """Arrays and metadata of a file written by :func:`write_npz`, with format checks
+    (``expect_version``: the version, or the versions, accepted)."""
     p = Path(path)
     if p.is_dir():
         raise VolumeFormatError(p, "is a directory, not a probe-volume file")
@@ -125,9 +134,11 @@ def read_npz(path, *, expect_format: str, expect_version: int) -> tuple[dict[str
     if not isinstance(meta, dict) or meta.get("format") != expect_format:
         got = meta.get("format") if isinstance(meta, dict) else None
         raise VolumeFormatError(p, f"is not a {expect_format} file (format {got!r})")
-    if meta.get("format_version") != expect_version:
+    versions = expect_version if isinstance(expect_version, tuple) else (expect_version,)
+    if meta.get("format_version") not in versions:
+        readable = " or ".join(str(v) for v in versions)
         raise VolumeFormatError(
-            p, f"has format version {meta.get('format_version')!r}; this shprobe reads version {expect_version}"
+            p, f"has format version {meta.get('format_version')!r}; this shprobe reads version {readable}"
         )
     return arrays, meta
 
@@ -169,6 +180,9 @@ class ProbeVolume:
     """``[probe_count, 4, 2]`` float32 order-1 SH of hit distance and squared hit distance."""
     visibility_max_distance: float
     """Distance recorded for rays that miss (and the clamp of every hit distance), metres."""
+    visibility_map: np.ndarray | None = None
+    """``[probe_count, N + 2, N + 2, 2]`` float32 bordered octahedral maps of mean and mean
+    squared hit distance, metres and square metres; None: the blend uses ``visibility``."""
     settings: dict = field(default_factory=dict)
     """The bake settings (``BakeSettings`` as a dict)."""
     scene_fingerprint: str = ""
@@ -202,6 +216,11 @@ class ProbeVolume:
                 raise InvalidArgumentError(name, f"must have shape {list(shape)}, got {list(a.shape)}")
             setattr(self, name, np.ascontiguousarray(a, dtype=dtype))
         self.visibility_max_distance = float(self.visibility_max_distance)
+        if self.visibility_map is not None:
+            m = np.asarray(self.visibility_map)
+            if m.ndim != 4 or m.shape[0] != n or m.shape[1] != m.shape[2] or m.shape[1] < 4 or m.shape[3] != 2:
+                raise InvalidArgumentError("visibility_map", f"must have shape [{n}, S, S, 2] with S >= 4, got {list(m.shape)}")
+            self.visibility_map = np.ascontiguousarray(m, dtype=np.float32)
 
     # -- views ----------------------------------------------------------------------
 
@@ -212,6 +231,11 @@ class ProbeVolume:
     @property
     def coeff_count(self) -> int:
         return cv.coeff_count(self.order)
+
+    @property
+    def visibility_map_size(self) -> int:
+        """Texels per side of the visibility maps without their border; 0 when there are none."""
+        return 0 if self.visibility_map is None else self.visibility_map.shape[1] - 2
 
     @property
     def valid(self) -> np.ndarray:
@@ -233,13 +257,22 @@ class ProbeVolume:
         y = self._basis(dirs, self.order)
         return y @ self.coefficients[int(probe)].astype(np.float64)
 
+    def distance_moments(self, probe: int, dirs) -> np.ndarray:
+        """Mean and mean squared hit distance ``[N, 2]`` of probe ``probe`` along world directions
+        ``[N, 3]``: a bilinear lookup in its visibility map, else its order-1 SH moments."""
+        if self.visibility_map is None:
+            return self._basis(dirs, VISIBILITY_ORDER) @ self.visibility[int(probe)].astype(np.float64)
+        local = self.grid.directions_to_local(dirs)
+        index = np.full(local.shape[0], int(probe))
+        return cv.octahedral_sample(self.visibility_map, index, local)
+
     def mean_distance(self, probe: int, dirs) -> np.ndarray:
         """Reconstructed mean hit distance ``[N]`` along world directions ``[N, 3]``."""
-        return self._basis(dirs, VISIBILITY_ORDER) @ self.visibility[int(probe), :, 0].astype(np.float64)
+        return self.distance_moments(probe, dirs)[:, 0]
 
     def mean_square_distance(self, probe: int, dirs) -> np.ndarray:
         """Reconstructed mean squared hit distance ``[N]`` along world directions ``[N, 3]``."""
-        return self._basis(dirs, VISIBILITY_ORDER) @ self.visibility[int(probe), :, 1].astype(np.float64)
+        return self.distance_moments(probe, dirs)[:, 1]
 
     # -- file -----------------------------------------------------------------------
 
@@ -254,8 +287,11 @@ class ProbeVolume:
             "coeff_count": self.coeff_count,
             "probe_count": self.probe_count,
             "visibility": {
-                "encoding": "SH projections of d and d^2 (misses and hits clamped to max_distance)",
+                "encoding": ("octahedral maps of mean d and d^2, cosine-lobe filtered, one-texel fold border"
+                             if self.visibility_map is not None else
+                             "SH projections of d and d^2 (misses and hits clamped to max_distance)"),
                 "order": VISIBILITY_ORDER,
+                "map_size": self.visibility_map_size,
                 "max_distance": self.visibility_max_distance,
             },
             "probe_states": {s.name.lower(): int(s) for s in ProbeState},
@@ -285,18 +321,21 @@ class ProbeVolume:
             "backface_fraction": self.backface_fraction,
             "visibility": self.visibility,
         }
+        if self.visibility_map is not None:
+            arrays["visibility_map"] = self.visibility_map
         return write_npz(path, arrays, self._metadata())
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ProbeVolume":
         """Read a volume written by :meth:`save`; :class:`VolumeFormatError` if the file is unusable."""
         p = Path(path)
-        arrays, meta = read_npz(p, expect_format=FORMAT_NAME, expect_version=FORMAT_VERSION)
+        arrays, meta = read_npz(p, expect_format=FORMAT_NAME, expect_version=READABLE_VERSIONS)
         try:
             grid = ProbeGrid.from_dict(meta["grid"])
             order = int(meta["order"])
             vis = meta["visibility"]
             max_distance = float(vis["max_distance"])
+            map_size = int(vis.get("map_size", 0)) if meta["format_version"] >= 2 else 0
         except (KeyError, TypeError, ValueError, InvalidArgumentError) as exc:
             raise VolumeFormatError(p, f"metadata incomplete or invalid ({exc})") from None
         if not 0 <= order <= 16:
@@ -315,6 +354,10 @@ class ProbeVolume:
         offsets = _take(p, arrays, "offsets", (n, 3), "f")
         backface = _take(p, arrays, "backface_fraction", (n,), "f")
         visibility = _take(p, arrays, "visibility", (n, cv.coeff_count(VISIBILITY_ORDER), 2), "f")
+        if map_size < 0 or map_size == 1:
+            raise VolumeFormatError(p, f"visibility map_size {map_size} is not 0 or at least 2")
+        side = map_size + 2
+        visibility_map = _take(p, arrays, "visibility_map", (n, side, side, 2), "f") if map_size else None
         return cls(
             grid=grid,
             order=order,
@@ -326,6 +369,7 @@ class ProbeVolume:
             backface_fraction=backface,
             visibility=visibility,
             visibility_max_distance=max_distance,
+            visibility_map=visibility_map,
             settings=dict(meta.get("settings") or {}),
             scene_fingerprint=str(meta.get("scene_fingerprint", "")),
             metadata=dict(meta.get("extra") or {}),

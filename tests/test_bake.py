@@ -18,7 +18,8 @@ from shprobe.volume import ProbeState
 
 from conftest import z_limit
 
-ARRAYS = ("coefficients", "standard_error", "sample_count", "state", "offsets", "backface_fraction", "visibility")
+ARRAYS = ("coefficients", "standard_error", "sample_count", "state", "offsets", "backface_fraction", "visibility",
+          "visibility_map")
 
 
 def assert_identical(a: ProbeVolume, b: ProbeVolume):

@@ -70,9 +70,10 @@ def test_points_outside_clamp_to_the_border(device, rng):
     dict(normal_bias=0.07, view_bias=0.11),
 ])
 @pytest.mark.parametrize("layout", ["tables", "probes"])  # the CPU's and CUDA's default kernels, on either device
-def test_kernel_matches_float64_reference(device, rng, options, layout, monkeypatch):
+@pytest.mark.parametrize("maps", [True, False], ids=["octahedral", "sh-moments"])
+def test_kernel_matches_float64_reference(device, rng, options, layout, maps, monkeypatch):
     monkeypatch.setattr(query, "LAYOUT", layout)
-    vol = random_volume(rng, rotation=sh.rotation_from_quaternion(rng.normal(size=4)))
+    vol = random_volume(rng, rotation=sh.rotation_from_quaternion(rng.normal(size=4)), maps=maps)
     n = 4000
     points = vol.grid.positions()[rng.integers(0, vol.probe_count, n)] + rng.normal(size=(n, 3)) * 0.4
     normals = rng.normal(size=(n, 3)) * 3.0  # not unit: the query normalises
@@ -87,7 +88,7 @@ def test_kernel_matches_float64_reference(device, rng, options, layout, monkeypa
 @pytest.mark.parametrize("layout", ["tables", "probes"])
 def test_other_orders_match_float64_reference(device, rng, order, layout, monkeypatch):
     monkeypatch.setattr(query, "LAYOUT", layout)
-    vol = random_volume(rng, order=order, rotation=sh.rotation_from_quaternion(rng.normal(size=4)))
+    vol = random_volume(rng, order=order, rotation=sh.rotation_from_quaternion(rng.normal(size=4)), maps=True)
     points = vol.grid.positions()[rng.integers(0, vol.probe_count, 2000)] + rng.normal(size=(2000, 3)) * 0.4
     normals = rng.normal(size=(2000, 3))
     got = query.irradiance(vol, points, normals, device=device)
@@ -145,6 +146,38 @@ def test_visibility_weight_rejects_an_occluded_probe():
     assert blind[0, 0] > 2.5 * alone and alone < open_only[0, 0] < 1.02 * alone
     ref = query.irradiance_f64(vol, p, n, validity=False, backface=False, visibility=True, normal_bias=0.0)
     np.testing.assert_allclose(open_only, ref, rtol=1e-5)
+
+
+def test_octahedral_visibility_resolves_a_wall_the_sh_moments_blur():
+    """A probe with a wall on one side only: its map rejects a point beyond the wall and keeps one
+    in front of it; its order-1 SH moments (what old files hold) blur the wall and keep both."""
+    grid = ProbeGrid(origin=(0, 0, 0), spacing=1.0, resolution=(2, 1, 1))
+    size = 8
+    dirs = cv.octahedral_texel_directions(size)
+    # probe 1 at x = 1: a wall 0.2 m away towards -x (any direction with x < -0.3), open (2 m) elsewhere
+    mean1 = np.where(dirs[..., 0] < -0.3, 0.2 / np.maximum(-dirs[..., 0], 0.3), 2.0)
+    maps = np.zeros((2, size, size, 2))
+    maps[0] = np.stack([np.full((size, size), 2.0), np.full((size, size), 4.0)], axis=-1)
+    maps[1] = np.stack([mean1, mean1**2 + 1e-4], axis=-1)
+    maps = cv.octahedral_add_border(maps).astype(np.float32)
+    y1 = sh.eval_basis_f64(dirs.reshape(-1, 3), 1) * (4 * np.pi / dirs[..., 0].size)  # order-1 projection of the same map
+    vis = np.einsum("tk,ptm->pkm", y1, maps[:, 1:-1, 1:-1].reshape(2, -1, 2).astype(np.float64))
+    coeffs = np.zeros((2, 9, 3))
+    coeffs[0, 0] = 1.0
+    coeffs[1, 0] = 5.0
+    with_map = synthetic_volume(grid, coeffs, visibility=vis.astype(np.float32), visibility_map=maps)
+    sh_only = synthetic_volume(grid, coeffs, visibility=vis.astype(np.float32))
+    behind = np.array([[0.5, 0.0, 0.0]])  # 0.5 m from probe 1 towards -x: behind its wall
+    n = np.array([[0.0, 1.0, 0.0]])
+    options = dict(validity=False, backface=False, visibility=True, normal_bias=0.0)
+    alone = np.pi * 0.28209479177387814 * 1.0  # probe 0 alone
+    e_map = query.irradiance(with_map, behind, n, **options)[0, 0]
+    e_sh = query.irradiance(sh_only, behind, n, **options)[0, 0]
+    assert e_map < 1.02 * alone < e_sh
+    np.testing.assert_allclose(query.irradiance_f64(with_map, behind, n, **options)[0, 0], e_map, rtol=1e-5)
+    # nearer than the wall (0.15 m from probe 1, the wall at 0.2 m) it is seen again
+    idx, w = query.blend_weights_f64(with_map, np.array([[0.85, 0.0, 0.0]]), n, **options)
+    assert w[0][idx[0] == 1].sum() > 0.8
 
 
 def test_rotated_volume_matches_unrotated(device, rng):

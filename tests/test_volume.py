@@ -15,9 +15,10 @@ from shprobe import conventions as cv
 from shprobe.volume import FORMAT_NAME, FORMAT_VERSION, ProbeState
 
 
-def make_volume(rng, order=2, resolution=(3, 2, 2), rotation=None) -> ProbeVolume:
+def make_volume(rng, order=2, resolution=(3, 2, 2), rotation=None, map_size=4) -> ProbeVolume:
     grid = ProbeGrid(origin=(0.0, 1.0, 2.0), spacing=(0.5, 0.5, 0.25), resolution=resolution, rotation=rotation)
     n, nc = grid.probe_count, cv.coeff_count(order)
+    maps = cv.octahedral_add_border(rng.uniform(size=(n, map_size, map_size, 2))) if map_size else None
     return ProbeVolume(
         grid=grid,
         order=order,
@@ -29,6 +30,7 @@ def make_volume(rng, order=2, resolution=(3, 2, 2), rotation=None) -> ProbeVolum
         backface_fraction=rng.uniform(size=n),
         visibility=rng.uniform(size=(n, 4, 2)),
         visibility_max_distance=1.25,
+        visibility_map=maps,
         settings={"rays_per_probe": 128, "seed": 3},
         scene_fingerprint="abc123",
         metadata={"note": "test"},
@@ -37,7 +39,9 @@ def make_volume(rng, order=2, resolution=(3, 2, 2), rotation=None) -> ProbeVolum
 
 def assert_same(a: ProbeVolume, b: ProbeVolume):
     assert a.grid == b.grid and a.order == b.order
-    for name in ("coefficients", "standard_error", "sample_count", "state", "offsets", "backface_fraction", "visibility"):
+    assert (a.visibility_map is None) == (b.visibility_map is None)
+    for name in ("coefficients", "standard_error", "sample_count", "state", "offsets", "backface_fraction", "visibility",
+                 *(("visibility_map",) if a.visibility_map is not None else ())):
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype, name
         np.testing.assert_array_equal(x, y, err_msg=name)
@@ -52,6 +56,23 @@ def test_round_trip(tmp_path, rng):
     assert_same(v, w)
     # no temporary files left behind
     assert sorted(p.name for p in tmp_path.iterdir()) == ["v.npz"]
+
+
+def test_round_trip_without_maps(tmp_path, rng):
+    v = make_volume(rng, map_size=0)
+    w = ProbeVolume.load(v.save(tmp_path / "v.npz"))
+    assert_same(v, w)
+    assert w.visibility_map is None and w.visibility_map_size == 0
+
+
+def test_format_version_1_files_still_load(saved, tmp_path):
+    """Files written before the octahedral maps (version 1) load, with the SH moments as their visibility."""
+    p = _rewrite(saved, tmp_path / "v1.npz", drop=("visibility_map",),
+                 meta_edit=lambda m: (m.update(format_version=1), m["visibility"].pop("map_size")))
+    v = ProbeVolume.load(p)
+    assert v.visibility_map is None
+    with np.load(saved) as z:
+        np.testing.assert_array_equal(v.visibility, z["visibility"])
 
 
 def test_round_trip_rotated_order4(tmp_path, rng):
@@ -83,6 +104,12 @@ def test_reconstruction_helpers(rng):
     y = shprobe.sh.eval_basis_f64(dirs, 2)
     np.testing.assert_allclose(v.radiance(3, dirs), y @ v.coefficients[3].astype(np.float64), rtol=1e-12)
     y1 = y[:, :4]
+    maps = v.visibility_map.astype(np.float64)
+    local = v.grid.directions_to_local(dirs)
+    np.testing.assert_allclose(v.mean_distance(2, dirs), cv.octahedral_sample(maps, [2] * 7, local)[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(v.mean_square_distance(2, dirs), cv.octahedral_sample(maps, [2] * 7, local)[:, 1],
+                               rtol=1e-12)
+    v.visibility_map = None  # without maps: the order-1 SH moments
     np.testing.assert_allclose(v.mean_distance(2, dirs), y1 @ v.visibility[2, :, 0].astype(np.float64), rtol=1e-12)
     np.testing.assert_allclose(v.mean_square_distance(2, dirs), y1 @ v.visibility[2, :, 1].astype(np.float64), rtol=1e-12)
     assert list(v.valid) == list(v.state != ProbeState.INVALID)
@@ -203,6 +230,7 @@ def test_missing_grid_metadata(saved, tmp_path):
         ("standard_error", np.zeros((11, 9, 3), np.float32)),
         ("offsets", np.zeros((12, 2), np.float32)),
         ("visibility", np.zeros((12, 9, 2), np.float32)),
+        ("visibility_map", np.zeros((12, 5, 6, 2), np.float32)),
         ("sample_count", np.zeros((12, 1), np.int64)),
     ],
 )
@@ -218,9 +246,18 @@ def test_grid_disagrees_with_arrays(saved, tmp_path):
 
 def test_missing_array(saved, tmp_path):
     _expect_error(_rewrite(saved, tmp_path / "noarr.npz", drop=("visibility",)), "missing array 'visibility'")
+    _expect_error(_rewrite(saved, tmp_path / "nomap.npz", drop=("visibility_map",)), "missing array 'visibility_map'")
 
 
-@pytest.mark.parametrize("name", ["coefficients", "standard_error", "offsets", "visibility", "backface_fraction"])
+def test_bad_map_size(saved, tmp_path):
+    _expect_error(_rewrite(saved, tmp_path / "m1.npz", meta_edit=lambda m: m["visibility"].update(map_size=1)),
+                  "map_size 1")
+    _expect_error(_rewrite(saved, tmp_path / "m5.npz", meta_edit=lambda m: m["visibility"].update(map_size=5)),
+                  "array 'visibility_map' has shape")
+
+
+@pytest.mark.parametrize("name", ["coefficients", "standard_error", "offsets", "visibility", "backface_fraction",
+                                  "visibility_map"])
 def test_nan_values(saved, tmp_path, name):
     with np.load(saved) as z:
         a = z[name].copy()
