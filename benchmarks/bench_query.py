@@ -5,7 +5,9 @@ or on CUDA (``--device cuda``), and the float64 numpy reference
 (:func:`shprobe.query.irradiance_f64`), all in one run. Two weightings: ``trilinear``
 (every extra weight off) and ``ddgi`` (validity, back-face and Chebyshev visibility, with
 view directions). Each figure is the median of repeats after a warm-up call (compilation
-excluded). Warp inputs are float32 device arrays, so the figures are the kernel, its
+excluded). ``ddgi`` reads the visibility from 16x16 octahedral distance maps, what a bake
+writes by default; ``ddgi-sh`` times the same weights from the order-1 SH moments (volumes
+baked without maps, or files of format version 1), side by side. Warp inputs are float32 device arrays, so the figures are the kernel, its
 launch and the output allocation, not host copies. On CUDA both kernel layouts are timed
 (``shprobe.query.LAYOUT``: per-probe arrays and per-cell tables). The volume is order 2 on
 a 16^3 grid with random coefficients, states and distance moments; the points fill it
@@ -20,6 +22,7 @@ G-buffer or a mesh's vertices).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -43,7 +46,12 @@ from shprobe.volume import ProbeVolume
 WEIGHTINGS = {
     "trilinear": dict(validity=False, backface=False, visibility=False),
     "ddgi": dict(validity=True, backface=True, visibility=True),
+    "ddgi-sh": dict(validity=True, backface=True, visibility=True),
 }
+#: Weightings timed on the volume without its visibility maps.
+SH_MOMENTS = ("ddgi-sh",)
+#: Texels per side of the benchmark volume's visibility maps (the bake's default).
+MAP_SIZE = 16
 
 
 def median_time(fn, repeats: int) -> float:
@@ -58,7 +66,7 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def make_volume(rng, resolution: int = 16, order: int = 2) -> ProbeVolume:
+def make_volume(rng, resolution: int = 16, order: int = 2, map_size: int = MAP_SIZE) -> ProbeVolume:
     grid = ProbeGrid(origin=(0, 0, 0), spacing=0.5, resolution=(resolution,) * 3)
     n, k = grid.probe_count, cv.coeff_count(order)
     coeffs = rng.normal(size=(n, k, 3)).astype(np.float32)
@@ -68,10 +76,13 @@ def make_volume(rng, resolution: int = 16, order: int = 2) -> ProbeVolume:
     vis[:, 0, 0] = mean / 0.28209479177387814
     vis[:, 0, 1] = (mean**2 + 0.02) / 0.28209479177387814
     vis[:, 1:, 0] = rng.normal(size=(n, 3)) * 0.1
+    dirs = cv.octahedral_texel_directions(map_size).reshape(-1, 3)
+    map_mean = np.maximum(mean[:, None] + rng.normal(size=(n, 3)) @ dirs.T * 0.1, 0.05)
+    maps = np.stack([map_mean, map_mean**2 + 0.02], axis=-1).reshape(n, map_size, map_size, 2)
     return ProbeVolume(grid=grid, order=order, coefficients=coeffs, standard_error=np.zeros_like(coeffs),
                        sample_count=np.full(n, 256, np.int64), state=rng.choice([0, 1, 2], n, p=[0.8, 0.1, 0.1]).astype(np.uint8),
                        offsets=np.zeros((n, 3), np.float32), backface_fraction=np.zeros(n, np.float32),
-                       visibility=vis, visibility_max_distance=2.0)
+                       visibility=vis, visibility_max_distance=2.0, visibility_map=cv.octahedral_add_border(maps))
 
 
 #: Point orders timed (see the module docstring).
@@ -113,6 +124,8 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
         sets[order] = [wp.array(a[perm].astype(np.float32), dtype=wp.vec3, device=dev) for a in (points, normals, view)]
     p_w, n_w, v_w = sets["random"]
     dv = query.upload(vol, dev)
+    sh_only = dataclasses.replace(vol, visibility_map=None)
+    dv_sh = query.upload(sh_only, dev)
     threads = [None] if dev.is_cuda else sorted({1, os.cpu_count() or 1})
     # CUDA: both query layouts (shprobe.query.LAYOUT), since which is faster there is measured, not assumed
     layouts = ("probes", "tables") if dev.is_cuda else (None,)
@@ -120,17 +133,18 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
     rows = []
     m = min(numpy_count, count)
     for name, options in WEIGHTINGS.items():
-        vd = view[:m] if name == "ddgi" else None
-        t = median_time(lambda: numpy_reference(vol, points[:m], normals[:m], vd, options), max(1, repeats // 2))
+        vd = view[:m] if name != "trilinear" else None
+        host, target = (sh_only, dv_sh) if name in SH_MOMENTS else (vol, dv)
+        t = median_time(lambda: numpy_reference(host, points[:m], normals[:m], vd, options), max(1, repeats // 2))
         rows.append(dict(stage="irradiance", weights=name, impl="numpy float64", threads=1, count=m, seconds=t,
                          per_second=m / t, points="random"))
         for order, (pw, nw, vw_all) in sets.items():
-            vw = vw_all if name == "ddgi" else None
+            vw = vw_all if name != "trilinear" else None
             for layout in layouts:
                 previous, query.LAYOUT = query.LAYOUT, layout
                 try:
                     for th in threads:
-                        t = median_time(lambda: query.irradiance(dv, pw, nw, view_dirs=vw, threads=th, **options),
+                        t = median_time(lambda: query.irradiance(target, pw, nw, view_dirs=vw, threads=th, **options),
                                         repeats)
                         impl = f"warp {dev.alias}" if layout is None else f"warp {dev.alias} {layout}"
                         rows.append(dict(stage="irradiance", weights=name, impl=impl, threads=th or 0,
@@ -138,8 +152,8 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
                 finally:
                     query.LAYOUT = previous
         for th in threads if out_rows else ():
-            vw = v_w if name == "ddgi" else None
-            t = median_time(lambda: query.irradiance(dv, p_w, n_w, view_dirs=vw, threads=th, out=out, **options),
+            vw = v_w if name != "trilinear" else None
+            t = median_time(lambda: query.irradiance(target, p_w, n_w, view_dirs=vw, threads=th, out=out, **options),
                             repeats)
             rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias} out=", threads=th or 0,
                              count=count, seconds=t, per_second=count / t, points="random"))

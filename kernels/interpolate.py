@@ -60,7 +60,6 @@ import functools
 
 import warp as wp
 
-from .octahedral import octahedral_lookup
 from .sh import cosine_lobe_factor, sh_basis_func, sh_vector_type
 
 wp.set_module_options({"enable_backward": False})
@@ -283,21 +282,58 @@ def _visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, m0: vec8f, m
 
 
 @wp.func
+def _sign_lanes(x: vec8f) -> vec8f:
+    s = vec8f(1.0)
+    for c in range(8):
+        s[c] = wp.where(x[c] >= 0.0, 1.0, -1.0)
+    return s
+
+
+@wp.func
 def _map_visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, maps: wp.array(dtype=wp.vec2),
                           idx: vec8i, size: int) -> vec8f:
-    """Chebyshev's visibility factor per corner from the corners' octahedral distance maps."""
+    """Chebyshev's visibility factor per corner from the corners' octahedral distance maps.
+
+    :func:`shprobe.kernels.octahedral.octahedral_lookup` written across the eight lanes (the
+    encoding and the bilinear weights vectorise; only the texel loads are per corner).
+    """
     qx = vec8f(pb[0]) - px
     qy = vec8f(pb[1]) - py
     qz = vec8f(pb[2]) - pz
     r = wp.cw_mul(qx, qx) + wp.cw_mul(qy, qy) + wp.cw_mul(qz, qz)
+    for c in range(8):
+        r[c] = wp.sqrt(r[c])
+    # a point at the probe (r = 0) is visible whatever the map says; its lane looks up +z
+    l1 = wp.abs(qx) + wp.abs(qy) + wp.abs(qz)
+    for c in range(8):
+        if l1[c] <= 0.0:
+            qz[c] = 1.0
+            l1[c] = 1.0
+    inv = wp.cw_div(vec8f(1.0), l1)
+    ox = wp.cw_mul(qx, inv)
+    oy = wp.cw_mul(qy, inv)
+    fx = wp.cw_mul(vec8f(1.0) - wp.abs(oy), _sign_lanes(ox))
+    fy = wp.cw_mul(vec8f(1.0) - wp.abs(ox), _sign_lanes(oy))
+    half = 0.5 * float(size)
+    side = size + 2
     mean = vec8f()
     mean2 = vec8f()
     for c in range(8):
-        r[c] = wp.sqrt(r[c])
-        if r[c] > 0.0:  # else the point is at the probe, and visible whatever the map says
-            m = octahedral_lookup(maps, idx[c], size, wp.vec3(qx[c], qy[c], qz[c]))
-            mean[c] = m[0]
-            mean2[c] = m[1]
+        u = wp.where(qz[c] < 0.0, fx[c], ox[c])
+        v = wp.where(qz[c] < 0.0, fy[c], oy[c])
+        x = (u + 1.0) * half + 0.5
+        y = (v + 1.0) * half + 0.5
+        x0 = wp.clamp(int(wp.floor(x)), 0, size)
+        y0 = wp.clamp(int(wp.floor(y)), 0, size)
+        ax = x - float(x0)
+        ay = y - float(y0)
+        row0 = (idx[c] * side + y0) * side + x0
+        row1 = row0 + side
+        top = maps[row0] * (1.0 - ax) + maps[row0 + 1] * ax
+        bottom = maps[row1] * (1.0 - ax) + maps[row1 + 1] * ax
+        m = top * (1.0 - ay) + bottom * ay
+        mean[c] = m[0]
+        mean2[c] = m[1]
     return _chebyshev_lanes(r, mean, mean2)
 
 
