@@ -8,6 +8,8 @@ two_rooms  two closed rooms sharing a 10 cm wall with a doorway, light in one: l
 courtyard  ground, walls open to the sky, blocks; HDRI (or procedural sky) plus a sun
 furnace    closed box of albedo rho and emission Le: radiance Le / (1 - rho) everywhere
 box_field  ~240k triangles of boxes on a ground plane under a sky (performance)
+atrium     two-storey courtyard building, ~110k triangles: arcades, rooms behind thin walls;
+           courtyard's sky plus a sun through the court and windows (light leaks, 2 m probes)
 ========== ==========================================================================
 
 :func:`resolve` takes either a built-in name or a path to a scene file (what the CLI's
@@ -30,6 +32,7 @@ _BUILTINS = {
     "courtyard": "courtyard",
     "furnace": "furnace",
     "box_field": "box_field",
+    "atrium": "atrium",
 }
 
 
