@@ -259,18 +259,25 @@ def _backface_lanes(px: vec8f, py: vec8f, pz: vec8f, pl: wp.vec3, nl: wp.vec3, n
 
 
 @wp.func
-def _visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, m0: vec8f, m1: vec8f, m2: vec8f, m3: vec8f,
-                      s0: vec8f, s1: vec8f, s2: vec8f, s3: vec8f) -> vec8f:
-    """Chebyshev's visibility factor per corner from order-1 SH moments (the fallback without maps).
-
-    ``m*`` / ``s*``: the corners' order-1 SH of the hit distance / squared hit distance.
-    """
+def _offset_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3):
+    """``(qx, qy, qz, r)``: the offsets from the eight corners to the biased point and their lengths."""
     qx = vec8f(pb[0]) - px
     qy = vec8f(pb[1]) - py
     qz = vec8f(pb[2]) - pz
     r = wp.cw_mul(qx, qx) + wp.cw_mul(qy, qy) + wp.cw_mul(qz, qz)
     for c in range(8):
         r[c] = wp.sqrt(r[c])
+    return qx, qy, qz, r
+
+
+@wp.func
+def _visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, m0: vec8f, m1: vec8f, m2: vec8f, m3: vec8f,
+                      s0: vec8f, s1: vec8f, s2: vec8f, s3: vec8f) -> vec8f:
+    """Chebyshev's visibility factor per corner from order-1 SH moments (the fallback without maps).
+
+    ``m*`` / ``s*``: the corners' order-1 SH of the hit distance / squared hit distance.
+    """
+    qx, qy, qz, r = _offset_lanes(px, py, pz, pb)
     inv = wp.cw_div(vec8f(1.0), wp.max(r, vec8f(1.0e-20)))
     # direction to the point, times the order-1 basis constant (x, y, z are SH indices 3, 1, 2)
     kdx = wp.cw_mul(qx, inv) * 0.48860251190291992
@@ -297,12 +304,7 @@ def _map_visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, maps: wp
     :func:`shprobe.kernels.octahedral.octahedral_lookup` written across the eight lanes (the
     encoding and the bilinear weights vectorise; only the texel loads are per corner).
     """
-    qx = vec8f(pb[0]) - px
-    qy = vec8f(pb[1]) - py
-    qz = vec8f(pb[2]) - pz
-    r = wp.cw_mul(qx, qx) + wp.cw_mul(qy, qy) + wp.cw_mul(qz, qz)
-    for c in range(8):
-        r[c] = wp.sqrt(r[c])
+    qx, qy, qz, r = _offset_lanes(px, py, pz, pb)
     # a point at the probe (r = 0) is visible whatever the map says; its lane looks up +z
     l1 = wp.abs(qx) + wp.abs(qy) + wp.abs(qz)
     for c in range(8):
