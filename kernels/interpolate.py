@@ -100,7 +100,9 @@ VISIBILITY_FLOOR = wp.constant(0.05)
 #: ``vec8f`` rows per lattice cell in the ``cells`` table: corner x, y, z (volume frame,
 #: relative to the origin), validity multiplier (the probe's 0/1 validity, or 1 for all
 #: eight when none is valid), the four order-1 SH coefficients of the mean hit distance,
-#: then the four of the mean squared hit distance. Lane ``c`` is corner ``c``.
+#: then the four of the mean squared hit distance. Lane ``c`` is corner ``c``. For a volume
+#: with octahedral maps, row 4 holds instead each corner's smallest mean map distance
+#: (``VolumeData.map_nearest``) and rows 5-11 are unused.
 CELL_FIELDS = 12
 
 
@@ -170,6 +172,8 @@ class VolumeData:
     """[probe_count * (map_size + 2)^2] bordered octahedral maps of (d, d^2), volume frame."""
     map_size: int
     """Texels per side of the maps without their border; 0: no maps, ``visibility`` is used."""
+    map_nearest: wp.array(dtype=float)
+    """[probe_count] the smallest mean distance of each probe's map (with ``map_size > 0``)."""
     normal_bias: float
     view_bias: float
     use_validity: int
@@ -298,13 +302,21 @@ def _sign_lanes(x: vec8f) -> vec8f:
 
 @wp.func
 def _map_visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, maps: wp.array(dtype=wp.vec2),
-                          idx: vec8i, size: int) -> vec8f:
+                          idx: vec8i, size: int, nearest: vec8f) -> vec8f:
     """Chebyshev's visibility factor per corner from the corners' octahedral distance maps.
 
     :func:`shprobe.kernels.octahedral.octahedral_lookup` written across the eight lanes (the
     encoding and the bilinear weights vectorise; only the texel loads are per corner).
+    ``nearest``: each corner's smallest mean distance over its map. A bilinear lookup never
+    falls below it, so a corner no farther than that from the point is visible and its
+    texels are not read (the same result, without the gather).
     """
     qx, qy, qz, r = _offset_lanes(px, py, pz, pb)
+    hidden = int(0)
+    for c in range(8):
+        hidden = hidden | int(r[c] > nearest[c])
+    if hidden == 0:  # every corner nearer than anything its map saw: all visible, no lookup
+        return vec8f(1.0)
     # a point at the probe (r = 0) is visible whatever the map says; its lane looks up +z
     l1 = wp.abs(qx) + wp.abs(qy) + wp.abs(qz)
     for c in range(8):
@@ -321,21 +333,24 @@ def _map_visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, maps: wp
     mean = vec8f()
     mean2 = vec8f()
     for c in range(8):
-        u = wp.where(qz[c] < 0.0, fx[c], ox[c])
-        v = wp.where(qz[c] < 0.0, fy[c], oy[c])
-        x = (u + 1.0) * half + 0.5
-        y = (v + 1.0) * half + 0.5
-        x0 = wp.clamp(int(wp.floor(x)), 0, size)
-        y0 = wp.clamp(int(wp.floor(y)), 0, size)
-        ax = x - float(x0)
-        ay = y - float(y0)
-        row0 = (idx[c] * side + y0) * side + x0
-        row1 = row0 + side
-        top = maps[row0] * (1.0 - ax) + maps[row0 + 1] * ax
-        bottom = maps[row1] * (1.0 - ax) + maps[row1 + 1] * ax
-        m = top * (1.0 - ay) + bottom * ay
-        mean[c] = m[0]
-        mean2[c] = m[1]
+        if r[c] <= nearest[c]:
+            mean[c] = r[c]  # r > mean fails: visible
+        else:
+            u = wp.where(qz[c] < 0.0, fx[c], ox[c])
+            v = wp.where(qz[c] < 0.0, fy[c], oy[c])
+            x = (u + 1.0) * half + 0.5
+            y = (v + 1.0) * half + 0.5
+            x0 = int(x)  # x, y lie in [0.5, size + 0.5]: truncation is the floor, within the border
+            y0 = int(y)
+            ax = x - float(x0)
+            ay = y - float(y0)
+            row0 = (idx[c] * side + y0) * side + x0
+            row1 = row0 + side
+            top = maps[row0] * (1.0 - ax) + maps[row0 + 1] * ax
+            bottom = maps[row1] * (1.0 - ax) + maps[row1 + 1] * ax
+            m = top * (1.0 - ay) + bottom * ay
+            mean[c] = m[0]
+            mean2[c] = m[1]
     return _chebyshev_lanes(r, mean, mean2)
 
 
@@ -441,7 +456,11 @@ def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
             shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
         if vol.use_visibility != 0:
             if vol.map_size > 0:
-                shape = wp.cw_mul(shape, _map_visibility_lanes(px, py, pz, pb, vol.visibility_map, idx, vol.map_size))
+                nearest = vec8f()
+                for c in range(8):
+                    nearest[c] = vol.map_nearest[idx[c]]
+                shape = wp.cw_mul(shape, _map_visibility_lanes(px, py, pz, pb, vol.visibility_map, idx, vol.map_size,
+                                                               nearest))
             else:
                 shape = wp.cw_mul(shape, _sh_visibility_lanes(vol, idx, px, py, pz, pb))
         w = wp.cw_mul(w, _crushed(shape))
@@ -476,7 +495,8 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool, octahe
             if wp.static(backface):
                 shape = _backface_lanes(px, py, pz, pl, nl, _coincident_squared(vol))
             if wp.static(visibility and octahedral):
-                shape = wp.cw_mul(shape, _map_visibility_lanes(px, py, pz, pb, vol.visibility_map, idx, vol.map_size))
+                shape = wp.cw_mul(shape, _map_visibility_lanes(px, py, pz, pb, vol.visibility_map, idx, vol.map_size,
+                                                               load_cell(cells, row + 4, CELL_QUADS)))
             if wp.static(visibility and not octahedral):
                 vis = _visibility_lanes(px, py, pz, pb,
                                         load_cell(cells, row + 4, CELL_QUADS), load_cell(cells, row + 5, CELL_QUADS),

@@ -97,6 +97,8 @@ class DeviceVolume:
         else:
             maps = np.zeros((1, 2), np.float32)  # the kernels read no map when map_size is 0
         self.visibility_map = wp.array(maps, dtype=wp.vec2, device=dev)
+        nearest = volume.visibility_map[:, 1:-1, 1:-1, 0].min(axis=(1, 2)) if self.map_size else np.zeros(1)
+        self.map_nearest = wp.array(nearest.astype(np.float32), dtype=float, device=dev)
         self.to_local = wp.mat33(*grid.rotation.T.astype(np.float32).reshape(-1))
         self.origin = wp.vec3(*grid.origin.astype(np.float32))
         self.inv_spacing = wp.vec3(*(1.0 / grid.spacing).astype(np.float32))
@@ -133,6 +135,8 @@ class DeviceVolume:
             vis = self.visibility.numpy()[idx]  # [cells, 8, 4, 2]
             table[:, 4:8] = vis[..., 0].transpose(0, 2, 1)
             table[:, 8:12] = vis[..., 1].transpose(0, 2, 1)
+            if self.map_size:  # the octahedral kernels read the corners' nearest map distance instead
+                table[:, 4] = self.map_nearest.numpy()[idx]
             self._cells = wp.array(table.reshape(-1, 8), dtype=kint.vec8f, device=self.device)
         return self._cells
 
@@ -164,6 +168,7 @@ class DeviceVolume:
         d.visibility = self.visibility
         d.visibility_map = self.visibility_map
         d.map_size = int(self.map_size)
+        d.map_nearest = self.map_nearest
         d.normal_bias = float(normal_bias)
         d.view_bias = float(view_bias)
         d.use_validity = int(bool(validity))
