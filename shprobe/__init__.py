@@ -12,6 +12,7 @@ __version__ = "0.1.0"
 from . import conventions, sh
 from .errors import (
     DeviceError,
+    FitError,
     ImageError,
     InvalidArgumentError,
     SceneError,
@@ -31,6 +32,7 @@ from .bake import BakeSettings, bake
 from . import query
 from .shade import GlossyModel, ShadeMode, shade
 from .validate import ValidateSettings, ValidationResult, validate
+from .fit import FitOptions, fit
 
 __all__ = [
     "__version__",
@@ -48,6 +50,7 @@ __all__ = [
     "SceneError",
     "VolumeFormatError",
     "DeviceError",
+    "FitError",
     "load_scene",
     "Scene",
     "Material",
@@ -66,4 +69,6 @@ __all__ = [
     "validate",
     "ValidateSettings",
     "ValidationResult",
+    "fit",
+    "FitOptions",
 ]

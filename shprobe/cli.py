@@ -16,7 +16,7 @@ from . import __version__
 from .errors import ShprobeError
 
 #: Subcommand modules under shprobe.commands, in the order ``--help`` lists them.
-COMMAND_MODULES = ["sh", "scene", "bake", "reference", "render", "query", "validate", "bench"]
+COMMAND_MODULES = ["sh", "scene", "bake", "fit", "reference", "render", "query", "validate", "bench"]
 
 EXIT_BAD_INPUT = 2
 

@@ -15,6 +15,7 @@ __all__ = [
     "SceneError",
     "VolumeFormatError",
     "DeviceError",
+    "FitError",
 ]
 
 
@@ -63,3 +64,9 @@ class VolumeFormatError(ShprobeFileError):
 
 class DeviceError(ShprobeError):
     """The requested Warp device does not exist here."""
+
+
+class FitError(InvalidArgumentError):
+    """A probe fit (:func:`shprobe.fit.fit`) cannot run on its input: the volume was baked for
+    another scene, holds no valid probe or non-finite values, an option is out of range, or no
+    sample constrains a probe. ``argument`` names what is wrong."""

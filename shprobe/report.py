@@ -312,6 +312,25 @@ _NAMES = {
 }
 
 
+def _fit_table(result) -> list[str]:
+    """The unfitted and fitted volume side by side at the same points (``validate --fit``)."""
+    f = getattr(result, "fit", None)
+    if not f:
+        return []
+    sm = f["samples"]
+    lines = ["", "### Fitted volume (least squares, `shprobe fit`)", "",
+             f"The same query points and reference; the fit traced {sm['total']} samples of its own ({sm['surface']} "
+             f"on surfaces, {sm['free']} free, {sm['rays_traced']} rays; {f['iterations']} CG iterations, "
+             f"{f['fit_seconds']:.1f} s), from seed streams apart from the query points'.", "",
+             "| points | volume | count | median | mean | p95 | bias |", "|---|---|---:|---:|---:|---:|---:|"]
+    for kind in ("all", "surface", "free"):
+        for which in ("unfitted", "fitted"):
+            st = f[which][kind]
+            lines.append(f"| {kind} | {which} | {st.count} | {_pct(st.median)} | {_pct(st.mean)} | {_pct(st.p95)} | "
+                         f"{_pct(st.bias)} |")
+    return lines
+
+
 def _markdown(result, files: list[str], command: str | None) -> str:
     vol = result.volume
     g = vol["grid"]
@@ -403,6 +422,7 @@ def _markdown(result, files: list[str], command: str | None) -> str:
               "### By kind of point", "", _STATS_HEADER]
     for k, st in result.by_kind.items():
         lines.append(_stats_row(k, st))
+    lines += _fit_table(result)
     lines += ["", "### By distance to the nearest surface (in smallest probe spacings)", "", _STATS_HEADER]
     for b in result.by_distance:
         hi = "inf" if b["hi"] is None or not math.isfinite(b["hi"]) else f"{b['hi']:g}"

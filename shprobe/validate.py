@@ -79,6 +79,7 @@ __all__ = [
     "bake_irradiance_stderr",
     "default_grid",
     "default_camera",
+    "volume_scene_mismatch",
     "validate",
     "GLOSSY_F0",
     "DISTANCE_BINS",
@@ -180,6 +181,10 @@ class ValidateSettings:
     """Render the reference and probe images."""
     quick_sizes: bool = False
     """Whether these are the :meth:`quick` sizes (recorded in the result)."""
+    fit: bool = False
+    """Also fit the volume (:func:`shprobe.fit.fit`, default options, this ``seed``) and measure unfitted and
+    fitted at the same query points. The fit draws its samples and rays from its own seed streams, so it
+    never sees these points."""
 
     def __post_init__(self):
         for name in ("points", "spp", "rays", "truncation_probes", "truncation_normals", "truncation_spp",
@@ -756,6 +761,9 @@ class ValidationResult:
     warnings: list = field(default_factory=list)
     failures: list = field(default_factory=list)
     """``{study, error}`` of each optional study that raised (its result is then None)."""
+    fit: dict | None = None
+    """With ``settings.fit``: ``{"unfitted", "fitted"}``, each ``{"all", "surface", "free"}`` luminance
+    :class:`ErrorStats` at the same query points, plus the fit's samples, iterations and seconds."""
 
     def to_dict(self) -> dict:
         """Plain JSON-compatible values (``NaN``/``inf`` become None)."""
@@ -782,6 +790,9 @@ class ValidationData:
     validity_image: np.ndarray | None = None
     """Surfaces coloured by the states of the probes they blend (:class:`shprobe.render.RenderMode` VALIDITY)."""
     camera: Any = None
+    fitted_volume: ProbeVolume | None = None
+    """With ``settings.fit``: the fitted volume, and its irradiance ``[N, 3]`` at the query points."""
+    e_fitted: np.ndarray | None = None
 
 
 def _jsonable(x):
@@ -937,6 +948,31 @@ def _glossy_study(prepared, volume, query: QueryPoints, s: ValidateSettings, rng
     return rows
 
 
+def _fit_study(scene, volume: ProbeVolume, query: QueryPoints, e_ref, e_ref_se, e_probe, s: ValidateSettings,
+               device) -> tuple[dict, tuple]:
+    """Unfitted and fitted luminance error at the same query points: ``(study dict, (fitted volume, E [N, 3]))``."""
+    from .fit import FitOptions, fit
+    from .query import irradiance
+
+    t0 = time.perf_counter()
+    fitted = fit(scene, volume, options=FitOptions(seed=s.seed), device=device)
+    seconds = time.perf_counter() - t0
+    e_fit = np.asarray(irradiance(fitted, query.points, query.normals, device=device), np.float64)
+    mean, lum_r, lum_se = _means(e_ref)[0], cv.luminance(e_ref), luminance_stderr(e_ref_se)
+    kinds = (("all", np.ones(query.count, bool)), ("surface", query.on_surface), ("free", ~query.on_surface))
+
+    def by_kind(e) -> dict:
+        lum = cv.luminance(e)
+        return {name: error_stats(lum[m], lum_r[m], lum_se[m], eps=s.eps, mean_ref=mean) for name, m in kinds}
+
+    meta = fitted.metadata["fit"]
+    study = {"unfitted": by_kind(e_probe), "fitted": by_kind(e_fit), "fit_seconds": seconds,
+             "bake_seconds": volume.metadata.get("bake_seconds_this_run"), "samples": meta["samples"],
+             "iterations": meta["iterations"], "options": meta["options"],
+             "points_note": "the fit's samples come from its own seed streams, never these query points"}
+    return study, (fitted, e_fit)
+
+
 def _stats_for(volume, query: QueryPoints, e_ref, e_ref_se, s: ValidateSettings, device) -> tuple[ErrorStats, float]:
     from .query import irradiance
 
@@ -964,6 +1000,19 @@ def _volume_summary(volume: ProbeVolume) -> dict:
 
 def _scene_name(scene) -> str:
     return getattr(scene, "name", "") or scene.metadata.get("builtin", "") or "(unnamed)"
+
+
+def volume_scene_mismatch(volume: ProbeVolume, scene, fingerprint: str | None = None) -> str | None:
+    """Why ``volume`` was not baked for ``scene`` (the scene fingerprints differ), else None.
+
+    ``fingerprint``: the scene's, when already computed. A volume recording no fingerprint is
+    taken to belong to the scene (:func:`validate` warns about it).
+    """
+    fingerprint = scene.fingerprint() if fingerprint is None else fingerprint
+    if volume.scene_fingerprint and volume.scene_fingerprint != fingerprint:
+        return (f"was baked for another scene (fingerprint {volume.scene_fingerprint[:12]}..., "
+                f"scene {_scene_name(scene)} has {fingerprint[:12]}...)")
+    return None
 
 
 def validate(
@@ -1025,10 +1074,9 @@ def validate(
         if not volume.scene_fingerprint:
             notes.append("the volume records no scene fingerprint; it is assumed to belong to this scene")
             warnings.warn(notes[-1], stacklevel=2)
-        elif volume.scene_fingerprint != fingerprint:
-            raise InvalidArgumentError(
-                "volume", f"was baked for another scene (fingerprint {volume.scene_fingerprint[:12]}..., "
-                f"scene {_scene_name(scene)} has {fingerprint[:12]}...)")
+        mismatch = volume_scene_mismatch(volume, scene, fingerprint)
+        if mismatch is not None:
+            raise InvalidArgumentError("volume", mismatch)
         base_rays = int(volume.sample_count.max()) if volume.probe_count else s.rays
         base_bounces = int(volume.settings.get("bounces", s.bounces))
     else:
@@ -1056,6 +1104,11 @@ def validate(
     e_probe = np.asarray(irradiance(volume, query.points, query.normals, device=device), np.float64)
     bake_se = bake_irradiance_stderr(volume, query.points, query.normals)
     lap("query")
+    fit_study, fitted = None, None
+    if s.fit:
+        say("fit")
+        fit_study, fitted = _fit_study(scene, volume, query, e_ref, e_ref_se, e_probe, s, device)
+        lap("fit")
 
     means = _means(e_ref)
     lum_p, lum_r, lum_se = cv.luminance(e_probe), cv.luminance(e_ref), luminance_stderr(e_ref_se)
@@ -1248,9 +1301,12 @@ def validate(
         timings=timings,
         warnings=notes,
         failures=failures,
+        fit=fit_study,
     )
     result.data = ValidationData(scene=scene, volume=volume, query=query, e_ref=e_ref, e_ref_stderr=e_ref_se,
                                  e_probe=e_probe, bake_stderr=bake_se, **renders)
+    if fitted is not None:
+        result.data.fitted_volume, result.data.e_fitted = fitted
     timings["total"] = round(sum(v for k, v in timings.items()), 3)
     if report is not None:
         from .report import write_report

@@ -2,7 +2,8 @@
 
 Finished bricks go to ``OUT.partial/`` as the bake runs; ``--resume`` continues an
 interrupted bake from there (the result is the same as an uninterrupted bake), and the
-directory is removed when the volume is written.
+directory is removed when the volume is written. ``--fit`` fits the baked volume to light traced
+at sample points (:func:`shprobe.fit.fit`, default options) before it is written.
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue an interrupted bake from OUT.partial/")
     p.add_argument("--threads", type=int, default=None, metavar="T", help="CPU threads (default: every core)")
     p.add_argument("--brick-size", type=int, default=None, metavar="P", help="probes per checkpointed brick")
+    p.add_argument("--fit", action="store_true",
+                   help="fit the baked volume to light traced at sample points (`shprobe fit`, default options, "
+                   "this --seed) before writing it")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -84,6 +88,11 @@ def run(args) -> int:
     BakeSettings(rays_per_probe=args.rays, rays_per_pass=args.rays_per_pass, bounces=args.bounces,
                  order=args.order, seed=args.seed, target_error=args.target_error)
     cpu_thread_count(args.threads)
+    fit_options = None
+    if args.fit:
+        from shprobe.fit import FitOptions
+
+        fit_options = FitOptions(seed=args.seed)
     ckpt = checkpoint_dir(args.output)
     if args.resume and not (ckpt / "manifest.json").is_file():
         raise InvalidArgumentError("--resume", f"no interrupted bake to resume at {ckpt}")
@@ -131,7 +140,19 @@ def run(args) -> int:
     finally:
         if bar is not None:
             bar.close()
-    path = volume.save(args.output)
+    fitted = None
+    if fit_options is not None:
+        from shprobe.commands.fit import FitBar
+        from shprobe.fit import fit
+
+        fit_bar = FitBar(f"fit {scene.name or args.scene}", enabled=not args.no_progress)
+        try:
+            fitted = fit(scene, volume, options=fit_options, device=device, threads=args.threads, progress=fit_bar)
+        except BaseException:
+            fit_bar.close(failed=True)
+            raise
+        fit_bar.close()
+    path = (fitted if fitted is not None else volume).save(args.output)
     import shutil
 
     shutil.rmtree(ckpt, ignore_errors=True)
@@ -146,4 +167,8 @@ def run(args) -> int:
         f"{int(volume.sample_count.max())} rays/probe, {states[1]} relocated, {states[2]} invalid (dilated); "
         f"{meta['segments_traced'] / tracing_s / 1e6:.2f} M rays/s, {seconds:.1f} s{compiled}"
     )
+    if fitted is not None:
+        from shprobe.commands.fit import summary
+
+        print(f"fitted: {summary(fitted)}")
     return 0

@@ -3,7 +3,8 @@
 Without ``--volume`` the volume is baked first (``--spacing``, ``--rays``, ``--order``,
 ``--bounces``, ``--seed``, ``--device``); the convergence and encoding studies bake further
 volumes like it. ``--report DIR`` writes ``report.md``, ``metrics.json`` and figures;
-``--quick`` uses small sizes (seconds, noisy figures).
+``--quick`` uses small sizes (seconds, noisy figures); ``--fit`` also fits the volume and reports
+unfitted and fitted side by side at the same points.
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ def register(subparsers) -> None:
     p.add_argument("--spp", type=int, metavar="S", help="reference paths per point (default 1024; --quick 64)")
     p.add_argument("--report", metavar="DIR", help="write report.md, metrics.json and PNG figures into DIR")
     p.add_argument("--quick", action="store_true", help="small sizes: the whole run in seconds (noisy figures)")
+    p.add_argument("--fit", action="store_true",
+                   help="also fit the volume (`shprobe fit`, default options, this --seed) and report unfitted and "
+                   "fitted at the same points (the fit's samples come from their own seed streams)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 1 when any accuracy check misses its limit (for CI gates)")
     p.add_argument("--no-progress", action="store_true", help="print no stage names")
@@ -50,6 +54,15 @@ def _positive(name: str, value) -> None:
 
     if value is not None and value < 1:
         raise InvalidArgumentError(name, f"must be a positive integer, got {value}")
+
+
+def _print_fit(f: dict) -> None:
+    """Unfitted against fitted, by kind of point (``--fit``)."""
+    print(f"fitted volume (the same points; the fit's own {f['samples']['total']} samples, {f['fit_seconds']:.1f} s):")
+    for kind in ("all", "surface", "free"):
+        u, g = f["unfitted"][kind], f["fitted"][kind]
+        print(f"  {kind:7s} median {u.median:.1%} -> {g.median:.1%}, p95 {u.p95:.1%} -> {g.p95:.1%}, "
+              f"mean {u.mean:.1%} -> {g.mean:.1%} ({u.count} points)")
 
 
 def run(args) -> int:
@@ -86,7 +99,7 @@ def run(args) -> int:
             args.volume, f"was baked for another scene than {args.scene} (scene fingerprints differ); "
             "validate it in the scene it was baked from")
 
-    overrides = {"seed": args.seed}
+    overrides = {"seed": args.seed, "fit": bool(args.fit)}
     for key, value in (("points", args.points), ("spp", args.spp), ("spacing", args.spacing), ("rays", args.rays),
                        ("order", args.order), ("bounces", args.bounces), ("layout", args.layout)):
         if value is not None:
@@ -113,6 +126,8 @@ def run(args) -> int:
           f"(reference noise alone {lum.noise_mean_abs:.1%})")
     if result.leak is not None:
         print(f"leak into the dark room: {result.leak['leak']:.2%} of the lit room's irradiance")
+    if result.fit is not None:
+        _print_fit(result.fit)
     if args.quick and result.checks:
         print("  (--quick sizes: the figures below carry the noise shown above; the limits are for full runs)")
     for c in result.checks:
