@@ -444,6 +444,21 @@ def test_cli_bake_and_resume(tmp_path, capsys):
     assert not (tmp_path / "x.npz").exists()
 
 
+def test_cli_visibility_map_size(tmp_path, capsys):
+    from shprobe.cli import main
+
+    base = ["bake", "cornell_box", "--resolution", "2", "2", "2", "--rays", "64", "--bounces", "1", "--no-progress"]
+    assert main(base + ["--visibility-map", "6", "-o", str(tmp_path / "m6.npz")]) == 0
+    assert ProbeVolume.load(tmp_path / "m6.npz").visibility_map.shape == (8, 8, 8, 2)
+    assert main(base + ["--visibility-map", "0", "-o", str(tmp_path / "m0.npz")]) == 0
+    assert ProbeVolume.load(tmp_path / "m0.npz").visibility_map is None
+    capsys.readouterr()
+    assert main(base + ["--visibility-map", "1", "-o", str(tmp_path / "m1.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "visibility_map_size" in err[0]
+    assert not (tmp_path / "m1.npz").exists()
+
+
 def test_cli_resume_continues_an_interrupted_bake(tmp_path, capsys, cornell):
     from shprobe.cli import main
 

@@ -45,6 +45,9 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
     p.add_argument("--target-error", type=float, default=None, metavar="E",
                    help="stop a probe once every coefficient's standard error is at most E")
+    p.add_argument("--visibility-map", type=int, default=None, metavar="N",
+                   help="texels per side of each probe's octahedral distance map (default 16; 0: none, the "
+                   "blend then uses order-1 SH distance moments)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted bake from OUT.partial/")
     p.add_argument("--threads", type=int, default=None, metavar="T", help="CPU threads (default: every core)")
     p.add_argument("--brick-size", type=int, default=None, metavar="P", help="probes per checkpointed brick")
@@ -85,8 +88,9 @@ def run(args) -> int:
         grid = ProbeGrid.fit(scene, spacing=longest / DEFAULT_PROBES_LONGEST_AXIS, margin=args.margin,
                                layout=args.layout)
     # settings are checked before the progress bar starts, so an error stays one line
+    maps = {} if args.visibility_map is None else {"visibility_map_size": args.visibility_map}
     BakeSettings(rays_per_probe=args.rays, rays_per_pass=args.rays_per_pass, bounces=args.bounces,
-                 order=args.order, seed=args.seed, target_error=args.target_error)
+                 order=args.order, seed=args.seed, target_error=args.target_error, **maps)
     cpu_thread_count(args.threads)
     fit_options = None
     if args.fit:
@@ -132,6 +136,7 @@ def run(args) -> int:
             resume=args.resume,
             keep_checkpoint=True,
             progress=progress,
+            **maps,
         )
     except BaseException:
         if bar is not None:
