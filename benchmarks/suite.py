@@ -6,6 +6,7 @@ Figures (each beside its anchor, measured in the same run):
   identical rays; Warp CUDA (lbvh, sah) with ``--device cuda`` (:mod:`.bench_trace`);
 * ``bake``: the whole bake at the RTXGI sample sizes, seconds and path segments/s,
   against embreex on the bake's ray mix (:mod:`.bench_bake`);
+* ``fit``: the least-squares fit's seconds against the bake it fits (:mod:`.bench_fit`);
 * ``sh_projection`` / ``sh_irradiance``: against numpy float64 (:mod:`.bench_sh`);
 * ``query``: probe-volume irradiance queries/s against numpy float64 (:mod:`.bench_query`);
 * ``reference``: the Embree reference's shaded rays/s against raw embreex (:mod:`.bench_reference`).
@@ -24,11 +25,11 @@ import sys
 import time
 import traceback
 
-from . import bench_bake, bench_query, bench_reference, bench_sh, bench_trace
+from . import bench_bake, bench_fit, bench_query, bench_reference, bench_sh, bench_trace
 from ._common import machine_info
 
 #: Benchmark names in run order.
-BENCHMARKS = ("trace", "bake", "sh", "query", "reference")
+BENCHMARKS = ("trace", "bake", "fit", "sh", "query", "reference")
 
 
 def _query_records(*, quick: bool, device: str, threads=None, repeats=None) -> list[dict]:
@@ -58,6 +59,7 @@ def _query_records(*, quick: bool, device: str, threads=None, repeats=None) -> l
 RUNNERS = {
     "trace": bench_trace.run,
     "bake": bench_bake.run,
+    "fit": bench_fit.run,
     "sh": bench_sh.run,
     "query": _query_records,
     "reference": bench_reference.run,
@@ -121,6 +123,8 @@ def _cells(r: dict) -> tuple[str, str, str]:
         ratio = f"{r['ratio_vs_embreex']:.2f}x embreex"
     elif "ratio_vs_numpy" in r:
         ratio = f"{r['ratio_vs_numpy']:.1f}x numpy"
+    elif "ratio_vs_bake" in r:
+        ratio = f"{r['ratio_vs_bake']:.2f}x the bake"
     threads = "-" if not r.get("threads") else str(r["threads"])
     seconds = f"{r['seconds']:.4f}" if "seconds" in r else ""
     return threads, seconds, ratio

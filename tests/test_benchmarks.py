@@ -32,7 +32,7 @@ def quick_doc(tmp_path_factory):
 def test_every_benchmark_runs_without_errors(quick_doc):
     assert quick_doc["errors"] == []
     names = {r["benchmark"] for r in quick_doc["results"]}
-    assert {"trace", "bake", "sh_projection", "sh_irradiance", "query", "reference"} <= names
+    assert {"trace", "bake", "fit", "sh_projection", "sh_irradiance", "query", "reference"} <= names
 
 
 def test_machine_description(quick_doc):
@@ -84,6 +84,13 @@ def test_bake_records_count_work(quick_doc):
             assert len(mix) == 1 and r["ratio_anchor"] == f"embreex x{r['threads']}"
             assert mix[0]["value"] == pytest.approx(r["embreex_mix_rays_per_s"] / 1e6, rel=1e-9)
             assert r["ratio_vs_embreex"] == pytest.approx(r["value"] * 1e6 / r["embreex_mix_rays_per_s"], rel=1e-9)
+
+
+def test_fit_records_pair_with_their_bake(quick_doc):
+    fits = [r for r in quick_doc["results"] if r["benchmark"] == "fit"]
+    assert {r["scene"] for r in fits} == {"cornell_box", "two_rooms"}
+    for r in fits:
+        assert r["bake_seconds"] > 0 and r["ratio_vs_bake"] == pytest.approx(r["seconds"] / r["bake_seconds"])
 
 
 def test_numpy_anchored_records(quick_doc):
