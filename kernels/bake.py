@@ -28,7 +28,7 @@ order**: the pass estimate ``(4 pi / N) sum_i L_i Y(w_i) + (1 / N) sum_ik V_ik Y
 and of their squares (the spread across passes gives the standard error), and likewise the
 order-1 SH of hit distance and squared hit distance. :func:`visibility_map_kernel` filters
 the same hit distances into each probe's octahedral map of distance moments (one thread per
-texel). No float atomics, so the reductions are deterministic.
+eight texels). No float atomics, so the reductions are deterministic.
 
 :func:`classify_kernel` and :func:`relocate_kernel` find probes inside geometry (more than
 ``backface_threshold`` of the first hits on back faces) and move them, DDGI's rule
@@ -439,6 +439,21 @@ def accumulate_kernel(order: int):
     return wp.kernel(accumulate, module="unique", enable_backward=False, name=f"bake_accumulate_o{ORDER}")
 
 
+#: Texels of one probe's visibility map that one thread of :func:`visibility_map_kernel` filters (SIMD lanes).
+MAP_LANES = 8
+
+vec8f = wp.types.vector(length=8, dtype=wp.float32)
+
+
+@wp.func
+def _texel_centre(texel: int, map_size: int) -> wp.vec3:
+    """Centre direction of texel ``texel`` (row-major) of a ``map_size`` map; texels past the map give +z."""
+    if texel >= map_size * map_size:
+        return wp.vec3(0.0, 0.0, 1.0)
+    row = texel // map_size
+    return octahedral_texel_direction(texel - row * map_size, row, map_size)
+
+
 @wp.kernel
 def visibility_map_kernel(
     base: int,
@@ -452,36 +467,54 @@ def visibility_map_kernel(
     distance: wp.array(dtype=float),
     map_sum: wp.array3d(dtype=wp.float64),
 ):
-    """Kernel: one thread per (active probe, texel of its ``map_size x map_size`` octahedral map).
+    """Kernel: one thread per (active probe, group of :data:`MAP_LANES` texels of its octahedral map).
 
-    Adds one pass's rays to the texel's float64 sums ``map_sum[probe, texel]`` of
+    Adds one pass's rays to each texel's float64 sums ``map_sum[probe, texel]`` of
     ``(w, w d, w d^2)``, ``w = cos^sharpness`` of the angle between the ray and the texel's
-    centre (DDGI's distance filter), for rays with ``cos > min_cosine``; rays in ray order,
-    one thread per texel, so the sums are deterministic. ``directions`` and ``distance`` are
-    :func:`trace_kernel`'s buffers (volume frame), the pass starting at ``ray_base``.
+    centre (DDGI's distance filter), for rays with ``cos > min_cosine``. The group's texels
+    are the lanes of ``vec8f`` values, so the cosines of one ray against eight centres are one
+    vector operation; each texel still sums its rays in ray order, so the sums are
+    deterministic. ``directions`` and ``distance`` are :func:`trace_kernel`'s buffers (volume
+    frame), the pass starting at ``ray_base``. Launch ``active * ceil(map_size^2 / MAP_LANES)``.
     """
     tid = base + wp.tid()
     texels = map_size * map_size
-    slot = tid // texels
-    texel = tid - slot * texels
+    groups = (texels + MAP_LANES - 1) // MAP_LANES
+    slot = tid // groups
+    first = (tid - slot * groups) * MAP_LANES
     p = slots[slot]
-    row = texel // map_size
-    centre = octahedral_texel_direction(texel - row * map_size, row, map_size)
-    sw = float(0.0)
-    sd = float(0.0)
-    sd2 = float(0.0)
+    cx = vec8f()
+    cy = vec8f()
+    cz = vec8f()
+    for k in range(MAP_LANES):
+        c = _texel_centre(first + k, map_size)
+        cx[k] = c[0]
+        cy[k] = c[1]
+        cz[k] = c[2]
+    sw = vec8f()
+    sd = vec8f()
+    sd2 = vec8f()
     start = ray_base + slot * ray_count
     for j in range(ray_count):
-        c = wp.dot(directions[start + j], centre)
-        if c > min_cosine:
-            w = wp.pow(c, sharpness)
+        d = directions[start + j]
+        cosines = cx * d[0] + cy * d[1] + cz * d[2]
+        near = int(0)
+        for k in range(MAP_LANES):
+            near = near | int(cosines[k] > min_cosine)
+        if near != 0:  # most rays are far from all eight centres
             t = distance[start + j]
-            sw += w
-            sd += w * t
-            sd2 += w * t * t
-    map_sum[p, texel, 0] = map_sum[p, texel, 0] + wp.float64(sw)
-    map_sum[p, texel, 1] = map_sum[p, texel, 1] + wp.float64(sd)
-    map_sum[p, texel, 2] = map_sum[p, texel, 2] + wp.float64(sd2)
+            for k in range(MAP_LANES):
+                if cosines[k] > min_cosine:
+                    w = wp.pow(cosines[k], sharpness)
+                    sw[k] = sw[k] + w
+                    sd[k] = sd[k] + w * t
+                    sd2[k] = sd2[k] + w * t * t
+    for k in range(MAP_LANES):
+        texel = first + k
+        if texel < texels:
+            map_sum[p, texel, 0] = map_sum[p, texel, 0] + wp.float64(sw[k])
+            map_sum[p, texel, 1] = map_sum[p, texel, 1] + wp.float64(sd[k])
+            map_sum[p, texel, 2] = map_sum[p, texel, 2] + wp.float64(sd2[k])
 
 
 @wp.kernel

@@ -581,9 +581,10 @@ class _Baker:
                               light_vals],
                              [coeff_sum, coeff_sq, vis_sum, back_count, pass_count, seg_count], min_chunk=8)
                 if map_size:
-                    self._launch(self.kb.visibility_map_kernel, a * map_size * map_size,
+                    groups = -(-map_size * map_size // self.kb.MAP_LANES)
+                    self._launch(self.kb.visibility_map_kernel, a * groups,
                                  [slots, rays, g * a * rays, map_size, float(s.visibility_sharpness), min_cosine,
-                                  dirs, dist], [map_sum], min_chunk=256)
+                                  dirs, dist], [map_sum], min_chunk=32)
             self.rays_traced += need
             k += group
             if self.live_stats:

@@ -145,7 +145,7 @@ def test_visibility_map_kernel_matches_float64(device, rng):
     ray_base = len(slots) * rays
     min_cosine = VISIBILITY_LOBE_CUTOFF ** (1.0 / sharpness)
     sums = wp.zeros((brick, size * size, 3), dtype=wp.float64, device=dev)
-    wp.launch(kb.visibility_map_kernel, dim=len(slots) * size * size,
+    wp.launch(kb.visibility_map_kernel, dim=len(slots) * -(-size * size // kb.MAP_LANES),
               inputs=[0, wp.array(slots, dtype=wp.int32, device=dev), rays, ray_base, size, sharpness, min_cosine,
                       wp.array(dirs.astype(np.float32), dtype=wp.vec3, device=dev),
                       wp.array(dist.astype(np.float32), dtype=float, device=dev)],
