@@ -82,14 +82,80 @@ and the adjoint each unknown's (a probe -> rows CSR list built once in numpy), a
 fixed blocks in order, so on the CPU a seed gives the same bits whatever the thread count. A solve
 stops when every channel's residual is at most ``tolerance`` times its right-hand side.
 
-Cost: by default the samples trace ``ray_fraction`` (0.6) of the bake's rays, so that with point
-placement, blending and solves the fit takes no longer than the bake (Cornell box, 8^3 probes,
-1024 rays, 16 bounces, 2 CPU threads, best of 3: bake 1.43 s, fit 0.94 s).
+Held-out validation
+-------------------
+Five samples a probe (a 1024-ray bake's default) at 128 rays each are noisy targets (median relative
+noise about 6% in the Cornell box, 10 to 15% in the atrium) and fewer than two rows per unknown, so
+a fit can follow the noise, or trade one kind of point for another (on a coarse grid, free space for
+surfaces), and end worse than the bake out of sample. With ``holdout_fraction`` ``f`` > 0 (default
+0.2) the fit checks itself on samples it did not fit:
+
+1. *Split* (:func:`holdout_split`): of each kind's ``n`` samples (surface, free), ``min(round(f n),
+   n - 1)`` are held out, drawn on a seed stream of their own; whole samples, so a free sample's rows
+   stay together.
+2. *Ladder*: the solves above (every IRLS round) run on the training rows alone, for ``prior_weight``
+   times 1, 8 and 64 (:data:`PRIOR_LADDER`: a 64-fold range in three solves, which the time budget
+   affords; ``m`` is the training rows' typical mass, so a step means the same whatever the split),
+   weakest first, each solve warm-started from the previous one. At 64 the fit changes the
+   coefficients a third (Cornell box) to a sixth (atrium) as much as at 1; stronger pulls keep the
+   direction of those changes while shrinking them, so they add a solve but rarely a safe fit (at 256
+   the validation found some statistic worse for 28 of 36 built-in scene and seed pairs).
+3. *Measure*: each fitted volume, exactly as it would be returned (float32, invalid probes dilated),
+   is blended at the held-out rows with all eight corners, as a query does, and its relative errors
+   ``|e_r| = |lum(v_r - t_r)| / max(lum t_r, relative_floor x mean lum t)`` taken against the
+   held-out targets: the validation's measure, the traced targets standing for the reference. The
+   baked volume is measured on the same rows with the same denominators. Statistics
+   (:data:`HOLDOUT_QUANTILES`): the share-weighted median and 95th percentile of ``|e|`` over all,
+   surface and free rows, six numbers.
+4. *Rule*: the comparison is repeated on :data:`BOOTSTRAP_REPLICATES` (200) resamples of the held-out
+   samples (B. Efron, "Bootstrap methods: another look at the jackknife", 1979; Poisson(1) counts per
+   sample, the same resample for both volumes, so each comparison is paired). A strength **passes**
+   when (a) in at least half of the resamples (:data:`HOLDOUT_CONFIDENCE`) none of the six statistics
+   of the fitted volume exceeds the baked volume's, and (b) none of the six is larger on the training
+   samples either. The fit returns the weakest passing strength. If none passes the fit is
+   **declined**: the baked coefficients are returned unchanged, ``metadata["fit"]["declined"]`` is
+   true with the reason, and a :class:`FitWarning` is issued.
+   Why (a): comparing the point values alone would pass a statistic the fit leaves unchanged half
+   the time by luck, and with six statistics and three strengths some degradation would pass often;
+   asking that "nothing worse" be the likelier outcome under resampling passes a strength only when
+   the held-out evidence favours it on every statistic at once. Why (b): the training samples are
+   four times as many, the baked volume never saw them (its error there is unbiased) and the fitted
+   one was fitted to them (its error there is optimistic), so a statistic worse even there is one
+   the fit trades away (free space for surfaces, say), whatever the held-out noise. Both err toward
+   declining: a statistic the fit does not truly change holds the pass near even odds.
+5. *Returned*: the training-only solution of the chosen strength, not a refit on every sample: its
+   held-out errors are the recorded ones, so "no worse on the held-out samples" is a statement about
+   the returned coefficients themselves (a refit would be another, unchecked solution, and one more
+   solve). The held-out fifth of the samples is the price.
+
+With ``holdout_fraction = 0`` the fit is one solve at ``prior_weight`` on every sample (the method
+before the hold-out).
+
+Measured at :func:`shprobe.validate.validate`'s defaults (its 4000 points and Embree reference, six
+built-in scenes, fit seeds 0 to 5): without the hold-out 30 of the 36 fits were worse than the bake on
+at least one of the six statistics (all, surface, free; median, p95); with it 33 are declined, and of
+the 3 kept 2 are better on all six (Cornell box: surface median 4.29% -> 3.05% and 3.30%) and 1 worse
+on the three medians by at most 0.45 points (two rooms). The held-out fifth of five samples a probe
+rarely shows a fit safe on every statistic; with eight times the samples (``ray_fraction=4.8``, seeds
+0 to 2) the Cornell box and two rooms keep the weakest strength, better on all six statistics
+(Cornell surface median 4.29% -> 2.75%), box field, courtyard and furnace decline, and the atrium
+keeps 64 once (free p95 2844% -> 2847%, the rest better).
+
+Cost: by default the samples trace ``ray_fraction`` (0.6) of the bake's rays; tracing dominates,
+and the ladder's solves (up to six, small launches on one thread each) and held-out measures take
+about a fifth of a second. Cornell box, 8^3 probes, 1024 rays, 16 bounces, 2 CPU threads, declined
+(all three strengths solved), medians: in one process bake 0.74 s, fit 0.67 s (0.63 s before the
+hold-out); as separate ``shprobe bake`` and ``shprobe fit`` runs, whose fit also starts its tracer
+and kernels, 0.82 s and 0.87 s (0.86 s before).
 
 Result: a :class:`~shprobe.volume.ProbeVolume` of the same format with the fitted coefficients,
 invalid probes re-filled from their fitted neighbours (:func:`shprobe.bake.dilate`), everything
 else (visibility, states, ``standard_error``: the bake's) unchanged, and ``metadata["fit"]``: the
-options, sample and row counts, iterations, and residuals before and after.
+options, sample and row counts, iterations, residuals before and after, whether the fit was
+declined, the chosen ``prior_weight`` and, under ``"holdout"``, the split's sizes, the baked
+volume's statistics (held-out and training), every strength tried with its statistics on both,
+the statistics each finds worse, the held-out share of resamples with nothing worse, the rule and
+the choice.
 """
 
 from __future__ import annotations
@@ -116,20 +182,38 @@ from .sh import cosine_lobe_factors, eval_basis_f64, fibonacci_sphere
 from .validate import sample_points, volume_scene_mismatch
 from .volume import ProbeVolume
 
-__all__ = ["FitOptions", "FitProgress", "FitSamples", "FitRows", "FitProblem", "SolveInfo", "fit", "samples_per_probe",
-           "trace_samples", "blend_rows", "assemble", "solve", "solve_rounds", "robust_weights", "data_residual",
-           "fitted_rows", "fitted_volume", "load_kernels"]
+__all__ = ["FitOptions", "FitWarning", "FitProgress", "FitSamples", "FitRows", "FitProblem", "SolveInfo", "fit",
+           "samples_per_probe", "trace_samples", "blend_rows", "take_rows", "holdout_split", "assemble", "solve",
+           "solve_rounds", "robust_weights", "data_residual", "fitted_rows", "fitted_coefficients", "fitted_volume",
+           "holdout_measure", "holdout_quantiles", "holdout_comparison", "select_strength", "load_kernels",
+           "PRIOR_LADDER"]
 
 #: Seed streams (mixed with ``FitOptions.seed``) of the sample points, the tracing and the free samples' normals.
 POINT_STREAM = 0x66697431
 TRACE_STREAM = 0x66697432
 NORMAL_STREAM = 0x66697433
+#: Seed stream of the split of the samples into training and held-out ones.
+HOLDOUT_STREAM = 0x66697434
+#: Seed stream of the resamples of the held-out samples.
+BOOTSTRAP_STREAM = 0x66697435
+#: Strengths of the pull toward the bake tried on the training samples, as multiples of ``prior_weight``,
+#: weakest first, a factor 8 a step (module docstring, "Held-out validation").
+PRIOR_LADDER = (1.0, 8.0, 64.0)
+#: The held-out statistics compared, of ``|relative error|``: name and quantile (the validation's headline two).
+HOLDOUT_QUANTILES = {"median": 0.5, "p95": 0.95}
+#: Resamples (bootstrap, B. Efron 1979) of the held-out samples that measure the comparison's noise.
+BOOTSTRAP_REPLICATES = 200
+#: A strength passes when no statistic is worse in at least this share of the resamples: more likely than not.
+HOLDOUT_CONFIDENCE = 0.5
 #: Highest SH order of the traced targets (the bake's own limit).
 MAX_TARGET_ORDER = 8
 #: Holland and Welsch's tuning constant of the Cauchy weight (95% efficiency for Gaussian residuals).
 CAUCHY_TUNING = 2.385
 #: Normal-consistent scale of the median absolute deviation (1 / Phi^-1(3/4)).
 MAD_SCALE = 1.4826
+#: Fewest rows or unknowns per CPU thread of a solver launch: a smaller launch runs on one thread, its work
+#: (well under a millisecond) being shorter than handing it to the pool (the bits are the same either way).
+SOLVER_CHUNK = 32768
 #: ``Y_00 = 1 / sqrt(4 pi)``.
 Y00 = 0.28209479177387814
 
@@ -140,6 +224,10 @@ def _check_int(name: str, value, lo: int, hi: int | None = None) -> int:
     if value < lo or (hi is not None and value > hi):
         raise FitError(name, f"must lie in [{lo}, {hi if hi is not None else 'inf'}], got {value}")
     return int(value)
+
+
+class FitWarning(UserWarning):
+    """A fit that ran but returned the baked coefficients (declined: every strength tried was worse held out)."""
 
 
 def _check_float(name: str, value, lo: float, hi: float, *, open_lo: bool = False) -> float:
@@ -161,7 +249,7 @@ _INT_RANGES = {"samples_per_probe": (1, 1 << 16), "rays_per_sample": (2, 1 << 20
 _FLOAT_RANGES = {"ray_fraction": (0.0, 1e3, True), "free_fraction": (0.0, 1.0, False), "prior_weight": (0.0, 1e6, True),
                  "smooth_weight": (0.0, 1e6, False), "relative_floor": (0.0, 1.0, True),
                  "min_corner_weight": (0.0, 0.5, False), "robust_tuning": (0.0, 1e3, True),
-                 "tolerance": (0.0, 1.0, True)}
+                 "tolerance": (0.0, 1.0, True), "holdout_fraction": (0.0, 0.9, False)}
 #: Options that may be None.
 _OPTIONAL = {"samples_per_probe", "free_normals", "bounces", "robust_tuning"}
 
@@ -187,7 +275,8 @@ class FitOptions:
     prior_weight: float = 1.0
     """Pull toward the baked coefficients, in units of the data a typical (median) probe receives
     (dimensionless, > 0 so that probes no sample sees stay defined; 1: the bake counts as much as the
-    samples of a typical probe)."""
+    samples of a typical probe). With a hold-out (``holdout_fraction`` > 0) the weakest of this times
+    :data:`PRIOR_LADDER` that the held-out samples accept is used."""
     smooth_weight: float = 1.0
     """Pull of lattice neighbours toward the same relative correction, in the same units (>= 0)."""
     relative_floor: float = 0.05
@@ -202,14 +291,20 @@ class FitOptions:
     the rows' errors; None: plain least squares."""
     max_iterations: int = 400
     """Most conjugate-gradient iterations per solve."""
-    tolerance: float = 1e-5
-    """Stop when every channel's residual norm is at most this fraction of its right-hand side's."""
+    tolerance: float = 1e-4
+    """Stop when every channel's residual norm is at most this fraction of its right-hand side's (1e-4:
+    the Cornell box's validation statistics agree with 1e-5's to 0.01 points, far inside the targets'
+    noise, in a fifth fewer iterations, which the held-out ladder's solves need)."""
     bounces: int | None = None
     """Diffuse bounces of the sample paths; None: the volume's bake setting."""
     target_order: int = 8
     """SH order of the traced targets (at least the volume's): their irradiance is nearer the true
     cosine integral than the volume's own order gives (at order 2 the clamped cosine's truncation
     is several percent)."""
+    holdout_fraction: float = 0.2
+    """Share of the samples (of each kind, surface and free) held out to choose the pull toward the bake
+    and to decline a fit that makes them worse (module docstring, "Held-out validation"); 0: no hold-out,
+    one fit at ``prior_weight`` on every sample."""
 
     def __post_init__(self):
         for name, (lo, hi) in _INT_RANGES.items():
@@ -236,7 +331,8 @@ class FitProgress:
 
     stage: str
     """"points", "load" (kernels; compiled on the first run only), "trace" (samples), "solve N"
-    (conjugate-gradient iterations of the N-th solve)."""
+    (conjugate-gradient iterations of the N-th IRLS round; "solve N (prior xM)" on the held-out
+    ladder's strength M)."""
     done: float
     total: float
     elapsed_s: float
@@ -439,10 +535,37 @@ def blend_rows(volume: ProbeVolume, samples: FitSamples, options: FitOptions, *,
     target_transfer = np.asarray(eval_basis_f64(local, target_order), np.float64) * _lobe(target_order)
     target = np.einsum("rk,rkm->rm", target_transfer, samples.coefficients[sample].astype(np.float64))
     transfer = target_transfer[:, :cv.coeff_count(order)]
-    blended = _blended_sh(volume.coefficients.astype(np.float64), idx, w)
-    unfitted = np.einsum("rk,rkm->rm", transfer, blended)
+    unfitted = _blend_irradiance(volume.coefficients, idx, w, transfer)
     return FitRows(sample=sample, share=share, normals=normals, idx=idx, weights=w, transfer=transfer,
                    target=target, unfitted=unfitted, on_surface=samples.on_surface[sample])
+
+
+def _blend_irradiance(coefficients: np.ndarray, idx: np.ndarray, weights: np.ndarray,
+                      transfer: np.ndarray) -> np.ndarray:
+    """``[R, 3]`` float64: the irradiance the query's blend of ``coefficients`` ``[P, K, 3]`` gives at rows of
+    corners ``idx``, ``weights`` and transfer ``g_r``."""
+    blended = _blended_sh(coefficients.astype(np.float64), idx, weights)
+    return np.einsum("rk,rkm->rm", transfer, blended)
+
+
+def take_rows(rows: FitRows, mask: np.ndarray) -> FitRows:
+    """The rows where ``mask`` ``[R]`` holds (every field cut alike; ``sample`` keeps the samples' indices)."""
+    return FitRows(**{f.name: getattr(rows, f.name)[mask] for f in dataclasses.fields(FitRows)})
+
+
+def holdout_split(on_surface: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """``[S]`` bool: the held-out samples. Of each kind (surface, free) ``min(round(fraction x n), n - 1)`` of
+    its ``n`` samples, drawn without replacement on the seed stream :data:`HOLDOUT_STREAM` of ``seed``, so a
+    kind keeps a training sample and has held-out ones in proportion (deterministic; per sample, so a free
+    sample's rows stay together)."""
+    on_surface = np.asarray(on_surface, bool)
+    held = np.zeros(on_surface.size, bool)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), HOLDOUT_STREAM]))
+    for kind in (on_surface, ~on_surface):
+        members = np.nonzero(kind)[0]
+        count = min(int(round(fraction * members.size)), max(members.size - 1, 0))
+        held[members[rng.permutation(members.size)[:count]]] = True
+    return held
 
 
 # --------------------------------------------------------------------------- the linear problem
@@ -594,10 +717,13 @@ def _neighbour_csr(pairs: np.ndarray, unknown_count: int) -> tuple[np.ndarray, n
 
 
 def assemble(volume: ProbeVolume, rows: FitRows, options: FitOptions, denominators: np.ndarray | None = None,
-             robust: np.ndarray | None = None) -> FitProblem:
+             robust: np.ndarray | None = None, prior_weight: float | None = None,
+             neighbours: tuple | None = None) -> FitProblem:
     """The scaled problem of ``rows`` (module docstring). ``denominators`` ``[R]``: the irradiance ``E_r``
     the rows' errors are relative to (default: the baked blend's luminance); ``robust`` ``[R]``: the rows'
-    robust weights ``rho_r`` (default 1)."""
+    robust weights ``rho_r`` (default 1); ``prior_weight``: instead of ``options.prior_weight``;
+    ``neighbours``: the ``(neighbour_start, neighbour)`` of an earlier problem of the same rows and options
+    (the pairs depend on the rows' corners only), to skip finding them again."""
     unknown_probe = np.nonzero(volume.valid)[0]
     if unknown_probe.size == 0:
         raise FitError("volume", "has no valid probe to fit")
@@ -612,7 +738,8 @@ def assemble(volume: ProbeVolume, rows: FitRows, options: FitOptions, denominato
     if row_of.size == 0:
         raise FitError("samples", "no sample constrains a valid probe (every blend weight is below "
                                   "min_corner_weight or on invalid probes)")
-    neighbour_start, neighbour = _neighbour_csr(_neighbour_pairs(rows, kept, unknown_of), unknown_probe.size)
+    neighbour_start, neighbour = neighbours or _neighbour_csr(_neighbour_pairs(rows, kept, unknown_of),
+                                                              unknown_probe.size)
     k = cv.coeff_count(volume.order)
     problem = FitProblem(
         order=volume.order, unknown_probe=unknown_probe, probe_scale=probe_scale, row_of=row_of,
@@ -623,7 +750,8 @@ def assemble(volume: ProbeVolume, rows: FitRows, options: FitOptions, denominato
     mass = problem.data_mass()
     problem.typical_mass = float(np.median(mass[mass > 0.0])) if np.any(mass > 0.0) else 1.0
     beta2 = _band_weights(volume.order)
-    problem.prior = options.prior_weight * problem.typical_mass * beta2
+    prior_weight = options.prior_weight if prior_weight is None else float(prior_weight)
+    problem.prior = prior_weight * problem.typical_mass * beta2
     problem.smooth = options.smooth_weight * problem.typical_mass * beta2
     return problem
 
@@ -637,7 +765,7 @@ class _DeviceProblem:
     def __init__(self, problem: FitProblem, device, threads: int | None):
         self.p = problem
         self.device = device
-        self.threads = threads
+        self.threads = cpu_thread_count(threads)  # once, not at every launch
         self.n = problem.unknown_count * problem.coeff_count
         dev = device
         order = problem.order
@@ -682,8 +810,8 @@ class _DeviceProblem:
     def zeros(self, count: int | None = None) -> wp.array:
         return wp.zeros(self.n if count is None else count, dtype=wp.vec3d, device=self.device)
 
-    def _launch(self, kernel, dim: int, inputs: list, outputs: list) -> None:
-        launch_split(kernel, dim, inputs, outputs, device=self.device, threads=self.threads, min_chunk=256)
+    def _launch(self, kernel, dim: int, inputs: list, outputs: list, min_chunk: int = SOLVER_CHUNK) -> None:
+        launch_split(kernel, dim, inputs, outputs, device=self.device, threads=self.threads, min_chunk=min_chunk)
 
     def forward(self, z: wp.array, out: wp.array) -> None:
         """``out [R] = A z``."""
@@ -709,7 +837,7 @@ class _DeviceProblem:
         blocks = max(1, -(-count // kfit.DOT_BLOCK))
         partials = self.partials if blocks == self.partials.shape[0] else wp.zeros(blocks, dtype=wp.vec3d,
                                                                                    device=self.device)
-        self._launch(kfit.dot_partials_kernel, blocks, [a, b, count], [partials])
+        self._launch(kfit.dot_partials_kernel, blocks, [a, b, count], [partials], SOLVER_CHUNK // kfit.DOT_BLOCK)
         return partials.numpy().reshape(blocks, 3).sum(axis=0)
 
     def axpy(self, x: wp.array, y: wp.array, scale: np.ndarray, out: wp.array) -> None:
@@ -727,15 +855,19 @@ class SolveInfo:
     converged: bool
     residual: list
     """Per channel: the final normal-equation residual norm over the right-hand side's."""
+    forward: np.ndarray | None = None
+    """``[R, 3]`` ``A z`` at the solution (the forward kernel's), so ``A z - e`` needs no numpy product."""
 
 
 def solve(problem: FitProblem, *, device="cpu", threads: int | None = None,
           max_iterations: int = 400, tolerance: float = 1e-6,
-          report: Callable[[int], None] | None = None) -> tuple[np.ndarray, SolveInfo]:
+          report: Callable[[int], None] | None = None, start: np.ndarray | None = None) -> tuple[np.ndarray, SolveInfo]:
     """Solve the normal equations of ``problem`` by Jacobi-preconditioned conjugate gradients in Warp.
 
     Returns ``z`` ``[U, K, 3]`` float64 and a :class:`SolveInfo`. The three channels run as three
-    independent CG recurrences on the same matrix (per-channel step sizes).
+    independent CG recurrences on the same matrix (per-channel step sizes). ``start`` ``[U, K, 3]``: a
+    warm start, the first iterate being its best multiple per channel (minimising the quadratic along it;
+    default 0). The stopping test is relative to the right-hand side ``A^T e`` whatever the start.
     """
     dev = resolve_device(device)
     dp = _DeviceProblem(problem, dev, threads)
@@ -743,6 +875,13 @@ def solve(problem: FitProblem, *, device="cpu", threads: int | None = None,
     rhs = wp.array(np.ascontiguousarray(problem.rhs), dtype=wp.vec3d, device=dev)
     dp.adjoint(rhs, b)
     x, r, z, p, q = dp.zeros(), wp.clone(b), dp.zeros(), dp.zeros(), dp.zeros()
+    if start is not None:  # the best multiple of ``start`` (per channel, in the energy norm), and its residual
+        x = wp.array(np.ascontiguousarray(np.asarray(start, np.float64).reshape(-1, 3)), dtype=wp.vec3d, device=dev)
+        dp.normal(x, q)
+        xhx = dp.dot(x, q)
+        scale = np.where(xhx > 0.0, dp.dot(b, x) / np.where(xhx > 0.0, xhx, 1.0), 0.0)
+        dp.axpy(z, x, scale, x)  # z is still 0
+        dp.axpy(b, q, -scale, r)  # r = b - H x
     b_norm = np.sqrt(dp.dot(b, b))
     dp.precondition(r, z)
     wp.copy(p, z)
@@ -767,38 +906,48 @@ def solve(problem: FitProblem, *, device="cpu", threads: int | None = None,
         if report is not None:
             report(iterations + 1)
     solution = x.numpy().reshape(problem.unknown_count, problem.coeff_count, 3)
+    dp.forward(x, dp.rows_tmp)
     return solution, SolveInfo(iterations=int(iterations), converged=bool(np.all(rel <= tolerance)),
-                               residual=[float(v) for v in rel])
+                               residual=[float(v) for v in rel], forward=dp.rows_tmp.numpy().reshape(-1, 3))
 
 
 def data_residual(problem: FitProblem, z: np.ndarray) -> np.ndarray:
     """``A z - e`` ``[R, 3]`` in float64 numpy (the scaled data residual)."""
     rows = problem.entry_rows()
     contrib = problem.entry_weight[:, None] * np.einsum("ek,ekm->em", problem.transfer[rows], z[problem.entry_unknown])
-    out = np.zeros((problem.row_count, 3))
-    np.add.at(out, rows, contrib)
-    return out - problem.rhs
+    # every problem row has an entry, so the CSR offsets are the segments' starts
+    return np.add.reduceat(contrib, problem.row_start[:-1].astype(np.int64), axis=0) - problem.rhs
 
 
-def fitted_rows(problem: FitProblem, rows: FitRows, z: np.ndarray) -> np.ndarray:
+def fitted_rows(problem: FitProblem, rows: FitRows, z: np.ndarray, residual: np.ndarray | None = None) -> np.ndarray:
     """The fitted blend's irradiance ``[R_all, 3]`` at every row of ``rows`` (``u_r + (A z)_r / row_scale_r``;
-    rows without unknowns keep the unfitted value)."""
+    rows without unknowns keep the unfitted value). ``residual``: :func:`data_residual` if already computed."""
+    residual = data_residual(problem, z) if residual is None else residual
     out = rows.unfitted.copy()
-    out[problem.row_of] += (data_residual(problem, z) + problem.rhs) / problem.row_scale[:, None]
+    out[problem.row_of] += (residual + problem.rhs) / problem.row_scale[:, None]
     return out
 
 
-def fitted_volume(volume: ProbeVolume, problem: FitProblem, z: np.ndarray, metadata: dict) -> ProbeVolume:
-    """``volume`` with coefficients ``b_c + s_c z_c`` at the unknowns and invalid probes re-dilated."""
+def fitted_coefficients(volume: ProbeVolume, problem: FitProblem, z: np.ndarray) -> np.ndarray:
+    """``[P, K, 3]`` float32: ``b_c + s_c z_c`` at the unknowns, the invalid probes re-dilated (as stored)."""
     coeffs = volume.coefficients.astype(np.float64)
     coeffs[problem.unknown_probe] += problem.probe_scale[:, None, None] * z
     coeffs = coeffs.astype(np.float32)
     valid = volume.valid
     if not valid.all():
         dilate(volume.grid, valid, {"coefficients": coeffs})
+    return coeffs
+
+
+def _with_coefficients(volume: ProbeVolume, coefficients: np.ndarray, metadata: dict) -> ProbeVolume:
     meta = dict(volume.metadata)
     meta["fit"] = metadata
-    return dataclasses.replace(volume, coefficients=coeffs, metadata=meta)
+    return dataclasses.replace(volume, coefficients=coefficients, metadata=meta)
+
+
+def fitted_volume(volume: ProbeVolume, problem: FitProblem, z: np.ndarray, metadata: dict) -> ProbeVolume:
+    """``volume`` with coefficients ``b_c + s_c z_c`` at the unknowns and invalid probes re-dilated."""
+    return _with_coefficients(volume, fitted_coefficients(volume, problem, z), metadata)
 
 
 # --------------------------------------------------------------------------- fit
@@ -843,8 +992,10 @@ def fit(scene, volume, *, options: FitOptions | None = None, device: Any = "cpu"
     :class:`FitOptions`. ``device``: the Warp device ("cpu", "cuda"); ``threads``: CPU threads
     (default every core); ``progress``: called with a :class:`FitProgress` per stage and
     step. Returns a new :class:`~shprobe.volume.ProbeVolume` (the method in the module
-    docstring); raises :class:`~shprobe.errors.FitError` for a volume of another scene,
-    without valid probes or with non-finite values, and when no sample constrains a probe.
+    docstring), with the baked coefficients unchanged and a :class:`FitWarning` when the held-out
+    samples decline the fit (``metadata["fit"]["declined"]``); raises
+    :class:`~shprobe.errors.FitError` for a volume of another scene, without valid probes or with
+    non-finite values, and when no sample constrains a probe.
     """
     t0 = time.perf_counter()
     options = FitOptions() if options is None else options
@@ -864,11 +1015,27 @@ def fit(scene, volume, *, options: FitOptions | None = None, device: Any = "cpu"
     report("load", 0.0, 1.0)
     samples.kernel_load_s += load_kernels(volume.order, dev)
     rows = blend_rows(volume, samples, options, device=dev, threads=threads)
-    problem, z, fitted, rounds = solve_rounds(volume, rows, options, device=dev, threads=threads, report=report)
-    errors = {"before": _row_error_stats(rows, rows.unfitted, options),
-              "after": _row_error_stats(rows, fitted, options)}
-    meta = _metadata(options, samples, rows, problem, rounds, errors, t_trace, time.perf_counter() - t0)
-    return fitted_volume(volume, problem, z, meta)
+    coefficients, solution, holdout = _solve_or_decline(volume, samples, rows, options, dev, threads, report)
+    before = _row_error_stats(rows, rows.unfitted, options)
+    fitted = None if solution is None else _blend_irradiance(coefficients, rows.idx, rows.weights, rows.transfer)
+    errors = {"before": before, "after": before if fitted is None else _row_error_stats(rows, fitted, options)}
+    meta = _metadata(options, samples, rows, solution, holdout, errors, t_trace, time.perf_counter() - t0)
+    return _with_coefficients(volume, coefficients, meta)
+
+
+def _solve_or_decline(volume: ProbeVolume, samples: FitSamples, rows: FitRows, options: FitOptions, device, threads,
+                      report) -> tuple[np.ndarray, tuple | None, dict | None]:
+    """``(coefficients, solution, holdout)``: without a hold-out one solve on every row; with one the held-out
+    choice (:func:`select_strength`), or the baked coefficients and a :class:`FitWarning` when it declines."""
+    held = holdout_split(samples.on_surface, options.holdout_fraction, options.seed)[rows.sample]
+    if not held.any():
+        problem, z, _, rounds = solve_rounds(volume, rows, options, device=device, threads=threads, report=report)
+        return fitted_coefficients(volume, problem, z), (problem, z, rounds), None
+    solution, holdout = select_strength(volume, rows, held, options, device=device, threads=threads, report=report)
+    if solution is None:
+        warnings.warn(f"fit declined: {holdout['reason']}", FitWarning, stacklevel=3)
+        return volume.coefficients.copy(), None, holdout
+    return fitted_coefficients(volume, solution[0], solution[1]), solution, holdout
 
 
 def load_kernels(order: int, device) -> float:
@@ -921,52 +1088,194 @@ def robust_weights(errors: np.ndarray, share: np.ndarray, tuning: float) -> tupl
 
 
 def solve_rounds(volume: ProbeVolume, rows: FitRows, options: FitOptions, *, device="cpu", threads: int | None = None,
-                 report: Callable[[str, float, float], None] | None = None):
+                 report: Callable[[str, float, float], None] | None = None, prior_weight: float | None = None,
+                 start: np.ndarray | None = None, neighbours: tuple | None = None):
     """The fit's solves: ``1 + reweight_rounds`` of them, each row's denominator and robust weight taken
-    from the previous blend (the unfitted one first). Returns ``(problem, z, fitted rows [R, 3], rounds)``."""
+    from the previous blend (the unfitted one first), each solve started from the previous one's solution
+    (the first from ``start``, default 0). ``prior_weight``: instead of ``options.prior_weight``;
+    ``neighbours``: as :func:`assemble`'s. Returns ``(problem, z, fitted rows [R, 3], rounds)``."""
     fitted = rows.unfitted
     rounds = []
-    problem = z = None
+    problem, z = None, start
     for round_index in range(options.reweight_rounds + 1):
         denominators = cv.luminance(fitted)
         robust, scale = None, 0.0
         if options.robust_tuning is not None:
             robust, scale = robust_weights(_relative_errors(rows, fitted, options, denominators), rows.share,
                                            options.robust_tuning)
-        problem = assemble(volume, rows, options, denominators, robust)
+        problem = assemble(volume, rows, options, denominators, robust, prior_weight, neighbours)
+        neighbours = (problem.neighbour_start, problem.neighbour)
         z, info = solve(problem, device=device, threads=threads, max_iterations=options.max_iterations,
-                        tolerance=options.tolerance,
+                        tolerance=options.tolerance, start=z,
                         report=None if report is None else
                         (lambda it, r=round_index: report(f"solve {r + 1}", it, options.max_iterations)))
+        residual = info.forward - problem.rhs
         rounds.append({"iterations": info.iterations, "converged": info.converged,
                        "normal_residual": info.residual, "robust_scale": scale,
                        "data_norm_before": float(np.linalg.norm(problem.rhs)),
-                       "data_norm_after": float(np.linalg.norm(data_residual(problem, z))),
-                       "typical_mass": problem.typical_mass})
-        fitted = fitted_rows(problem, rows, z)
+                       "data_norm_after": float(np.linalg.norm(residual)), "typical_mass": problem.typical_mass})
+        fitted = fitted_rows(problem, rows, z, residual)
     return problem, z, fitted, rounds
 
 
-def _metadata(options: FitOptions, samples: FitSamples, rows: FitRows, problem: FitProblem, rounds: list,
+# --------------------------------------------------------------------------- held-out validation
+
+
+def holdout_measure(rows: FitRows, options: FitOptions, resamples: int = BOOTSTRAP_REPLICATES) -> dict:
+    """The held-out comparison's fixed parts (module docstring, "Held-out validation"): the rows' denominators
+    ``d_r = max(lum t_r, relative_floor x mean lum t)`` (the validation's, with the held-out targets as the
+    reference), the kinds' row masks (``"all"``, ``"surface"``, ``"free"``; kinds without rows left out), each
+    row's sample (``0 .. S-1``), and the count (``resamples``), seed and block size of the resamples."""
+    den = _floor(cv.luminance(rows.target), rows.share, options.relative_floor)
+    row_sample = np.unique(rows.sample, return_inverse=True)[1]
+    kinds = {name: mask for name, mask in (("all", np.ones(rows.share.size, bool)), ("surface", rows.on_surface),
+                                           ("free", ~rows.on_surface)) if mask.any()}
+    measure = {"denominator": den, "row_sample": row_sample, "samples": int(row_sample.max()) + 1, "kinds": kinds,
+               "seed": _stream_seed(options.seed, BOOTSTRAP_STREAM), "block": max(1, (1 << 22) // den.size),
+               "resamples": int(resamples)}
+    if measure["block"] > resamples:  # one block holds them all: draw it once for every volume measured
+        measure["counts"] = _resample_counts(measure, 0)
+    return measure
+
+
+def _resample_counts(measure: dict, lo: int) -> np.ndarray:
+    """``[n, S]`` each held-out sample's count in the block of resamples from ``lo`` (``n = measure["block"]``, or
+    fewer at the end of ``0 .. B``): resample 0 is the rows' own set (ones), the others Poisson(1) counts
+    (the Poisson bootstrap, J. A. Hanley and B. MacGibbon, Comput. Methods Programs Biomed. 83, 2006), drawn
+    per block from a seed of its own, so a block has the same counts whichever volume or kind is measured."""
+    if lo == 0 and "counts" in measure:
+        return measure["counts"]
+    hi = min(lo + measure["block"], 1 + measure["resamples"])
+    rng = np.random.default_rng(np.random.SeedSequence([measure["seed"], lo]))
+    counts = rng.poisson(1.0, (hi - lo, measure["samples"])).astype(np.float64)
+    if lo == 0:
+        counts[0] = 1.0
+    return counts
+
+
+def holdout_quantiles(rows: FitRows, values: np.ndarray, measure: dict) -> dict:
+    """Per kind of :func:`holdout_measure`: ``[1 + B, len(HOLDOUT_QUANTILES)]`` weighted quantiles (weights: share
+    x the sample's count) of the relative errors ``|e_r| = |lum(v_r - t_r)| / d_r`` of ``values`` ``[R, 3]``, for
+    the rows' own set (row 0) and each of the ``B`` resamples (in blocks, so memory stays bounded)."""
+    e = np.abs(cv.luminance(values - rows.target)) / measure["denominator"]
+    parts = {name: [] for name in measure["kinds"]}
+    for lo in range(0, 1 + measure["resamples"], measure["block"]):
+        counts = _resample_counts(measure, lo)
+        for name, mask in measure["kinds"].items():
+            order = np.argsort(e[mask], kind="stable")
+            cdf = np.cumsum(counts[:, measure["row_sample"][mask][order]] * rows.share[mask][order], axis=1)
+            cdf /= np.maximum(cdf[:, -1:], 1e-300)
+            picks = np.stack([np.sum(cdf < q, axis=1) for q in HOLDOUT_QUANTILES.values()], axis=1)
+            parts[name].append(e[mask][order][np.minimum(picks, order.size - 1)])
+    return {name: np.concatenate(p) for name, p in parts.items()}
+
+
+def _holdout_summary(quantiles: dict) -> dict:
+    """The point values (row 0 of :func:`holdout_quantiles`), per kind and statistic."""
+    return {k: {s: float(q[0, i]) for i, s in enumerate(HOLDOUT_QUANTILES)} for k, q in quantiles.items()}
+
+
+def holdout_comparison(fitted: dict, baked: dict) -> tuple[float, list]:
+    """``(share, worse)``: the share of resamples in which no statistic of ``fitted`` exceeds ``baked``'s (both
+    :func:`holdout_quantiles`; 1 without resamples), and the statistics row 0 finds worse (``"kind statistic"``)."""
+    ok = np.ones(next(iter(baked.values())).shape[0] - 1, bool)
+    worse = []
+    for kind, b in baked.items():
+        ok &= np.all(fitted[kind][1:] <= b[1:], axis=1)
+        worse += [f"{kind} {s}" for i, s in enumerate(HOLDOUT_QUANTILES) if fitted[kind][0, i] > b[0, i]]
+    return float(np.mean(ok)) if ok.size else 1.0, worse
+
+
+def select_strength(volume: ProbeVolume, rows: FitRows, held: np.ndarray, options: FitOptions, *, device="cpu",
+                    threads: int | None = None, report: Callable[[str, float, float], None] | None = None):
+    """Solve on the training rows (``~held``) for ``prior_weight x`` each of :data:`PRIOR_LADDER`, weakest
+    first, each warm-started from the last, until one passes (module docstring, "Held-out validation"): no
+    statistic worse in at least :data:`HOLDOUT_CONFIDENCE` of the held-out resamples, and none worse on the
+    training rows. Returns ``(solution, holdout)``: ``solution`` the passing ``(problem, z, rounds)``, or None
+    when none passes (declined); ``holdout`` the metadata."""
+    train, test = take_rows(rows, ~held), take_rows(rows, held)
+    measures = {"held_out": (test, holdout_measure(test, options)),
+                "training": (train, holdout_measure(train, options, resamples=0))}
+    baked = {k: holdout_quantiles(r, r.unfitted, m) for k, (r, m) in measures.items()}
+    ladder, z, neighbours, iterations = [], None, None, 0
+    for multiple in PRIOR_LADDER:
+        weight = options.prior_weight * multiple
+        tagged = None if report is None else (lambda st, d, t, m=multiple: report(f"{st} (prior x{m:g})", d, t))
+        problem, z, _, rounds = solve_rounds(volume, train, options, device=device, threads=threads, report=tagged,
+                                             prior_weight=weight, start=z, neighbours=neighbours)
+        neighbours = (problem.neighbour_start, problem.neighbour)
+        coefficients = fitted_coefficients(volume, problem, z)
+        step = {"multiple": multiple, "prior_weight": weight, "iterations": [r["iterations"] for r in rounds]}
+        for name, (r, m) in measures.items():
+            got = holdout_quantiles(r, _blend_irradiance(coefficients, r.idx, r.weights, r.transfer), m)
+            share, worse = holdout_comparison(got, baked[name])
+            step[name] = {"fitted": _holdout_summary(got), "worse": worse}
+            if name == "held_out":
+                step[name]["not_worse_share"] = share
+        iterations += sum(step["iterations"])
+        ladder.append(step)
+        if step["held_out"]["not_worse_share"] >= HOLDOUT_CONFIDENCE and not step["training"]["worse"]:
+            return (problem, z, rounds), _holdout_meta(train, test, baked, ladder, weight, iterations)
+    return None, _holdout_meta(train, test, baked, ladder, None, iterations)
+
+
+def _holdout_meta(train: FitRows, test: FitRows, baked: dict, ladder: list, chosen: float | None,
+                  iterations: int) -> dict:
+    def samples(r: FitRows) -> dict:
+        surface = r.on_surface[np.unique(r.sample, return_index=True)[1]]
+        return {"surface": int(surface.sum()), "free": int((~surface).sum()), "rows": int(r.sample.size)}
+
+    reason = None
+    if chosen is None:
+        best = max(ladder, key=lambda s: s["held_out"]["not_worse_share"])
+        also = ", ".join(f"x{s['multiple']:g}: {', '.join(s['training']['worse'])}" for s in ladder
+                         if s["training"]["worse"])
+        reason = (f"no pull toward the bake tried (prior_weight {ladder[0]['prior_weight']:g} to "
+                  f"{ladder[-1]['prior_weight']:g}) passed: at best (prior_weight {best['prior_weight']:g}) no "
+                  f"statistic was worse in {best['held_out']['not_worse_share']:.0%} of the held-out resamples "
+                  f"(needed: {HOLDOUT_CONFIDENCE:.0%})"
+                  + (f"; worse on the training samples themselves at {also}" if also else "")
+                  + "; the baked coefficients are kept")
+    return {"samples": {"training": samples(train), "held_out": samples(test)},
+            "baked": {k: _holdout_summary(q) for k, q in baked.items()}, "ladder": ladder,
+            "chosen_prior_weight": chosen, "declined": chosen is None, "reason": reason, "iterations": iterations,
+            "resamples": BOOTSTRAP_REPLICATES, "confidence": HOLDOUT_CONFIDENCE,
+            "rule": "the weakest prior_weight of the ladder for which (1) in at least `confidence` of the resamples of "
+                    "the held-out samples the fitted volume's median and 95th percentile of |relative error| are at "
+                    "most the baked volume's on all, surface and free rows alike, and (2) none of these six is larger "
+                    "on the training samples; none: declined",
+            "measure": "|relative error|: luminance irradiance error against the samples' traced targets over "
+                       "max(target, relative_floor x mean target), share-weighted; the fitted volume solved on the "
+                       "training samples only, as returned"}
+
+
+def _metadata(options: FitOptions, samples: FitSamples, rows: FitRows, solution: tuple | None, holdout: dict | None,
               errors: dict, trace_s: float, total_s: float) -> dict:
     surface = int(np.count_nonzero(samples.on_surface))
+    problem, _, rounds = solution if solution is not None else (None, None, [])
+    norm_before = rounds[-1]["data_norm_before"] if rounds else None
     return {
         "options": options.to_dict(),
         "samples": {"total": int(samples.points.shape[0]), "surface": surface,
                     "free": int(samples.points.shape[0]) - surface, "rays_traced": samples.rays,
                     "target_order": int(cv.sh_lm(samples.coefficients.shape[1] - 1)[0])},
-        "rows": {"total": int(rows.sample.size), "constrained": problem.row_count,
-                 "entries": int(problem.entry_unknown.size)},
-        "unknown_probes": problem.unknown_count,
-        "smoothness_pairs": int(problem.neighbour.size // 2),
+        "rows": {"total": int(rows.sample.size), "constrained": None if problem is None else problem.row_count,
+                 "entries": None if problem is None else int(problem.entry_unknown.size)},
+        "unknown_probes": None if problem is None else problem.unknown_count,
+        "smoothness_pairs": None if problem is None else int(problem.neighbour.size // 2),
+        "declined": solution is None,
+        "prior_weight": None if solution is None else (holdout or {}).get("chosen_prior_weight", options.prior_weight),
+        "holdout": holdout,
         "rounds": rounds,
-        "iterations": int(sum(r["iterations"] for r in rounds)),
-        "residual_norm_before": rounds[-1]["data_norm_before"],
-        "residual_norm_after": rounds[-1]["data_norm_after"],
+        "iterations": int(holdout["iterations"]) if holdout else int(sum(r["iterations"] for r in rounds)),
+        "residual_norm_before": norm_before,
+        "residual_norm_after": rounds[-1]["data_norm_after"] if rounds else norm_before,
         "sample_error": errors,
-        "notes": "residual_norm_*: the last solve's weighted data residual |A z - e| (before: z = 0); sample_error: "
-                 "relative irradiance error of the unfitted and fitted blend at the fit's own samples (noisy "
-                 "targets, luminance, share-weighted)",
+        "notes": "rounds, residual_norm_*: the returned solve's (on the training samples with a hold-out; none when "
+                 "declined): the last solve's weighted data residual |A z - e| (before: z = 0); iterations: every "
+                 "solve's, the ladder's included; sample_error: relative irradiance error of the unfitted and the "
+                 "returned blend at all the fit's samples, training and held-out (noisy targets, luminance, "
+                 "share-weighted); holdout: module docstring, 'Held-out validation'",
         "trace_seconds": trace_s,
         "kernel_load_seconds": samples.kernel_load_s,
         "fit_seconds": total_s,

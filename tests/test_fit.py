@@ -15,8 +15,8 @@ from _query_volumes import random_volume
 from shprobe import conventions as cv
 from shprobe._arrays import resolve_device
 from shprobe.errors import FitError, ShprobeError
-from shprobe.fit import (FitOptions, FitSamples, _DeviceProblem, assemble, blend_rows, data_residual,
-                         fitted_volume, solve, solve_rounds)
+from shprobe.fit import (PRIOR_LADDER, FitOptions, FitSamples, FitWarning, _DeviceProblem, assemble, blend_rows,
+                         data_residual, fitted_volume, holdout_split, select_strength, solve, solve_rounds)
 from shprobe.volume import ProbeState, ProbeVolume
 
 fit_module = importlib.import_module("shprobe.fit")  # shprobe.fit is also the function
@@ -109,6 +109,106 @@ def test_representable_lighting_is_recovered(device):
     assert np.max(np.abs(fitted - rows.target)) <= 1e-4 * np.max(np.abs(rows.target))
 
 
+def test_warm_start_converges_to_the_same_solution(device):
+    _, _, problem = _problem(device)
+    cold, _ = solve(problem, device=device, tolerance=1e-10, max_iterations=2000)
+    warm, info = solve(problem, device=device, tolerance=1e-10, max_iterations=2000, start=0.5 * cold)
+    assert info.converged
+    assert np.linalg.norm(warm - cold) <= 1e-6 * np.linalg.norm(cold)
+
+
+# --------------------------------------------------------------------------- held-out validation
+
+
+def test_holdout_split_is_deterministic_disjoint_and_per_kind():
+    rng = np.random.default_rng(0)
+    surface = rng.uniform(size=1000) < 0.75
+    held = holdout_split(surface, 0.2, seed=7)
+    np.testing.assert_array_equal(held, holdout_split(surface, 0.2, seed=7))
+    assert not np.array_equal(held, holdout_split(surface, 0.2, seed=8))
+    for kind in (surface, ~surface):  # round(f n) of each kind, the rest train
+        assert held[kind].sum() == round(0.2 * kind.sum())
+    assert not holdout_split(surface, 0.0, seed=7).any()
+    # a kind keeps a training sample; one sample is never held out
+    assert holdout_split(np.array([True, False, False]), 0.9, seed=1).tolist().count(True) == 1
+    assert not holdout_split(np.array([True]), 0.9, seed=1).any()
+
+
+def _holdout_rows(device, seed: int = 5):
+    """A random volume, 600 random samples and their rows, and the held-out mask of the default split."""
+    rng = np.random.default_rng(seed)
+    volume = random_volume(rng, order=2, resolution=(3, 3, 3), spacing=(0.5, 0.5, 0.5), invalid_fraction=0.0)
+    opts = FitOptions(seed=seed, smooth_weight=0.1, tolerance=1e-8)
+    samples = _samples(volume, rng, 600, free_fraction=0.3)
+    rows = blend_rows(volume, samples, opts, device=device)
+    held = holdout_split(samples.on_surface, opts.holdout_fraction, opts.seed)[rows.sample]
+    return rng, volume, opts, rows, held
+
+
+def _blend_of(coefficients, rows):
+    return np.einsum("rk,rkm->rm", rows.transfer, fit_module._blended_sh(coefficients, rows.idx, rows.weights))
+
+
+def test_holdout_statistics_are_weighted_quantiles_on_paired_resamples(device):
+    _, _, opts, rows, held = _holdout_rows(device)
+    test = fit_module.take_rows(rows, held)
+    measure = fit_module.holdout_measure(test, opts)
+    base = fit_module.holdout_quantiles(test, test.unfitted, measure)
+    e = np.abs(cv.luminance(test.unfitted - test.target)) / measure["denominator"]
+    for kind, mask in (("all", slice(None)), ("surface", test.on_surface), ("free", ~test.on_surface)):
+        assert base[kind].shape == (1 + fit_module.BOOTSTRAP_REPLICATES, 2)
+        order = np.argsort(e[mask], kind="stable")
+        cdf = np.cumsum(test.share[mask][order])
+        cdf /= cdf[-1]
+        for i, q in enumerate((0.5, 0.95)):  # row 0: the held-out set itself, share-weighted
+            assert base[kind][0, i] == e[mask][order][np.searchsorted(cdf, q)]
+    again = fit_module.holdout_quantiles(test, test.unfitted, measure)
+    assert all(np.array_equal(base[k], again[k]) for k in base)
+    assert fit_module.holdout_comparison(base, base) == (1.0, [])
+    worse = {k: v * 1.01 for k, v in base.items()}
+    worse["free"] = base["free"].copy()
+    share, names = fit_module.holdout_comparison(worse, base)
+    assert share == 0.0 and names == ["all median", "all p95", "surface median", "surface p95"]
+
+
+def test_a_fit_that_hurts_held_out_samples_is_declined(device):
+    """Training targets ask for twice the light; the held-out ones are the bake's own blend (its error there is
+    nil), so every strength makes the held-out samples worse and the fit is declined."""
+    _, volume, opts, rows, held = _holdout_rows(device)
+    rows.target = np.where(held[:, None], rows.unfitted, _blend_of(2.0 * volume.coefficients, rows))
+    solution, meta = select_strength(volume, rows, held, opts, device=device)
+    assert solution is None and meta["declined"] and meta["chosen_prior_weight"] is None
+    assert "baked coefficients are kept" in meta["reason"]
+    assert [s["multiple"] for s in meta["ladder"]] == list(PRIOR_LADDER)
+    for step in meta["ladder"]:
+        held_out = step["held_out"]
+        assert held_out["not_worse_share"] == 0.0 and "all median" in held_out["worse"]
+        assert step["prior_weight"] == step["multiple"] * opts.prior_weight
+        for kind in ("all", "surface", "free"):
+            assert held_out["fitted"][kind]["median"] > meta["baked"]["held_out"][kind]["median"] == 0.0
+            # the training samples, which ask for the fit, get better
+            assert step["training"]["fitted"][kind]["median"] < meta["baked"]["training"][kind]["median"]
+
+
+def test_a_fit_that_helps_held_out_samples_is_kept_at_the_weakest_strength(device):
+    """Targets from lighting the blend can represent (every sample alike): the weakest strength already makes
+    every held-out statistic better and is chosen."""
+    rng, volume, opts, rows, held = _holdout_rows(device)
+    truth = volume.coefficients.astype(np.float64) * rng.uniform(0.7, 1.3, size=(volume.probe_count, 1, 3))
+    rows.target = _blend_of(truth, rows)
+    solution, meta = select_strength(volume, rows, held, opts, device=device)
+    assert solution is not None and not meta["declined"] and meta["chosen_prior_weight"] == opts.prior_weight
+    (step,) = meta["ladder"]
+    assert step["held_out"]["not_worse_share"] >= fit_module.HOLDOUT_CONFIDENCE
+    assert step["held_out"]["worse"] == [] and step["training"]["worse"] == []
+    for kind in ("all", "surface", "free"):
+        for stat in ("median", "p95"):
+            for part in ("held_out", "training"):
+                assert step[part]["fitted"][kind][stat] < meta["baked"][part][kind][stat]
+    surface_samples = int(np.unique(rows.sample[rows.on_surface]).size)
+    assert meta["samples"]["held_out"]["surface"] + meta["samples"]["training"]["surface"] == surface_samples
+
+
 def test_only_valid_probes_change_and_invalid_ones_are_refilled():
     from shprobe.bake import dilate
 
@@ -173,27 +273,64 @@ def small_volume(cornell):
 SMALL = dict(samples_per_probe=3, rays_per_sample=32)
 
 
-def test_same_seed_gives_the_same_bits_whatever_the_thread_count(cornell, small_volume):
+def _fit_quietly(*args, **kwargs):
+    """:func:`shprobe.fit.fit` with a declined fit's :class:`FitWarning` silenced."""
+    import warnings
+
     from shprobe.fit import fit
 
-    one = fit(cornell, small_volume, options=FitOptions(seed=4, **SMALL), threads=1)
-    two = fit(cornell, small_volume, options=FitOptions(seed=4, **SMALL), threads=2)
-    other = fit(cornell, small_volume, options=FitOptions(seed=5, **SMALL), threads=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FitWarning)
+        return fit(*args, **kwargs)
+
+
+@pytest.mark.parametrize("holdout", [0.2, 0.0])
+def test_same_seed_gives_the_same_bits_whatever_the_thread_count(cornell, small_volume, holdout):
+    one = _fit_quietly(cornell, small_volume, options=FitOptions(seed=4, holdout_fraction=holdout, **SMALL), threads=1)
+    two = _fit_quietly(cornell, small_volume, options=FitOptions(seed=4, holdout_fraction=holdout, **SMALL), threads=2)
+    other = _fit_quietly(cornell, small_volume, options=FitOptions(seed=5, holdout_fraction=0.0, **SMALL), threads=2)
     assert one.coefficients.tobytes() == two.coefficients.tobytes()
+    assert one.metadata["fit"]["holdout"] == two.metadata["fit"]["holdout"]
     assert one.coefficients.tobytes() != other.coefficients.tobytes()
-    assert one.coefficients.tobytes() != small_volume.coefficients.tobytes()
     meta = one.metadata["fit"]
     assert meta["options"]["seed"] == 4 and meta["samples"]["total"] == 3 * int(small_volume.valid.sum())
-    assert meta["iterations"] > 0 and meta["residual_norm_after"] < meta["residual_norm_before"]
+    assert meta["iterations"] > 0
+    if holdout == 0.0:
+        assert meta["holdout"] is None and not meta["declined"] and meta["prior_weight"] == 1.0
+        assert one.coefficients.tobytes() != small_volume.coefficients.tobytes()
+        assert meta["residual_norm_after"] < meta["residual_norm_before"]
+    else:
+        h = meta["holdout"]
+        for kind in ("surface", "free"):
+            assert h["samples"]["held_out"][kind] + h["samples"]["training"][kind] == meta["samples"][kind]
+        tried = [s["multiple"] for s in h["ladder"]]
+        assert tried == list(PRIOR_LADDER[:len(tried)])
+        assert meta["declined"] == (h["chosen_prior_weight"] is None) == (meta["prior_weight"] is None)
+        if meta["declined"]:
+            assert tried == list(PRIOR_LADDER)
+            assert one.coefficients.tobytes() == small_volume.coefficients.tobytes()
+
+
+def test_a_declined_fit_returns_the_bake_and_warns(cornell, small_volume, monkeypatch):
+    """Nothing can pass a confidence above 1: the fit is declined, says why, and returns the baked bits."""
+    from shprobe.fit import fit
+
+    monkeypatch.setattr(fit_module, "HOLDOUT_CONFIDENCE", 1.01)
+    with pytest.warns(FitWarning, match="fit declined"):
+        declined = fit(cornell, small_volume, options=FitOptions(**SMALL))
+    assert declined.coefficients.tobytes() == small_volume.coefficients.tobytes()
+    meta = declined.metadata["fit"]
+    assert meta["declined"] and meta["holdout"]["declined"] and meta["rounds"] == []
+    assert [s["multiple"] for s in meta["holdout"]["ladder"]] == list(PRIOR_LADDER)
+    assert meta["sample_error"]["after"] == meta["sample_error"]["before"]
 
 
 def test_fitted_volume_saves_and_loads(cornell, small_volume, tmp_path):
-    from shprobe.fit import fit
-
-    fitted = fit(cornell, small_volume, options=FitOptions(**SMALL))
+    fitted = _fit_quietly(cornell, small_volume, options=FitOptions(**SMALL))
     back = ProbeVolume.load(fitted.save(tmp_path / "fitted.npz"))
     np.testing.assert_array_equal(back.coefficients, fitted.coefficients)
     assert back.metadata["fit"]["samples"] == fitted.metadata["fit"]["samples"]
+    assert back.metadata["fit"]["holdout"]["ladder"] == fitted.metadata["fit"]["holdout"]["ladder"]
     assert back.scene_fingerprint == small_volume.scene_fingerprint
 
 
@@ -220,7 +357,8 @@ def test_bad_inputs_raise_one_error_type(cornell, small_volume):
 @pytest.mark.parametrize("field, value", [("free_fraction", 1.5), ("prior_weight", 0.0), ("smooth_weight", -1.0),
                                           ("rays_per_sample", 1), ("seed", -1), ("tolerance", 0.0),
                                           ("samples_per_probe", True), ("ray_fraction", float("nan")),
-                                          ("target_order", 9), ("robust_tuning", 0.0)])
+                                          ("target_order", 9), ("robust_tuning", 0.0),
+                                          ("holdout_fraction", 0.95), ("holdout_fraction", -0.1)])
 def test_options_are_checked(field, value):
     with pytest.raises(FitError, match=field):
         FitOptions(**{field: value})
@@ -233,7 +371,8 @@ def test_options_round_trip():
 
 def test_fit_reduces_the_error_at_independent_reference_points(cornell):
     """A coarse Cornell volume: the fitted surface irradiance is closer to the Embree reference than the
-    bake's, at points drawn apart from the fit's samples, by more than the reference's noise can explain."""
+    bake's, at points drawn apart from the fit's samples, by more than the reference's noise can explain
+    (the least-squares fit itself, without the hold-out, which on these few samples may decline)."""
     from shprobe import reference
     from shprobe.bake import bake
     from shprobe.fit import fit
@@ -241,7 +380,8 @@ def test_fit_reduces_the_error_at_independent_reference_points(cornell):
     from shprobe.validate import default_grid, luminance_stderr, sample_points
 
     volume = bake(cornell, default_grid(cornell, spacing_fraction=1.0 / 6.0), rays_per_probe=256, bounces=8, seed=1)
-    fitted = fit(cornell, volume, options=FitOptions(samples_per_probe=8, rays_per_sample=128, seed=2))
+    fitted = fit(cornell, volume, options=FitOptions(samples_per_probe=8, rays_per_sample=128, seed=2,
+                                                     holdout_fraction=0.0))
     query = sample_points(cornell, 300, seed=99, free_fraction=0.0, volume=volume)
     ref = reference.irradiance(cornell, query.points, query.normals, spp=256, seed=7, progress=False)
     lum_ref = cv.luminance(ref.mean)
@@ -283,6 +423,7 @@ def test_cli_fit_writes_a_loadable_volume(small_volume_file, tmp_path, capsys):
     (["furnace"], "another scene"),
     (["cornell_box", "--prior-weight", "0"], "prior_weight"),
     (["cornell_box", "--samples-per-probe", "0"], "samples_per_probe"),
+    (["cornell_box", "--holdout-fraction", "1"], "holdout_fraction"),
 ])
 def test_cli_fit_bad_input_is_one_line(small_volume_file, tmp_path, capsys, argv, needle):
     from shprobe.cli import main

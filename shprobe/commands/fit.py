@@ -22,6 +22,8 @@ OPTION_FLAGS = {
                      "probe's data"),
     "smooth_weight": ("--smooth-weight", float, "W", "pull toward equal relative corrections of neighbours, "
                       "same units"),
+    "holdout_fraction": ("--holdout-fraction", float, "F", "share of the samples held out to choose the pull "
+                         "toward the bake and to decline a fit that makes them worse (0: none)"),
     "max_iterations": ("--max-iterations", int, "N", "most conjugate-gradient iterations per solve"),
     "tolerance": ("--tolerance", float, "T", "relative residual at which a solve stops"),
 }
@@ -113,7 +115,13 @@ def summary(volume) -> str:
     before, after = f["sample_error"]["before"]["all"], f["sample_error"]["after"]["all"]
     load = f["kernel_load_seconds"]
     compiled = f", {load:.1f} s of it compiling Warp kernels (first run only)" if load >= 0.5 else ""
-    return (f"{f['unknown_probes']} probes fitted to {s['total']} samples ({s['surface']} surface, {s['free']} free, "
+    h = f.get("holdout")
+    if f.get("declined"):
+        what = "fit declined (no prior weight tried was shown no worse on held-out samples; baked coefficients kept)"
+    else:
+        chosen = f" at prior weight {f['prior_weight']:g} (held-out choice)" if h else ""
+        what = f"{f['unknown_probes']} probes fitted{chosen}"
+    return (f"{what}, {s['total']} samples ({s['surface']} surface, {s['free']} free, "
             f"{s['rays_traced']} rays), relative error at the samples median {before['median']:.1%} -> "
             f"{after['median']:.1%}, rms {before['rms']:.1%} -> {after['rms']:.1%}, {f['iterations']} CG iterations; "
             f"{f['fit_seconds']:.1f} s{compiled}")
