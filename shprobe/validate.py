@@ -951,11 +951,13 @@ def _glossy_study(prepared, volume, query: QueryPoints, s: ValidateSettings, rng
 def _fit_study(scene, volume: ProbeVolume, query: QueryPoints, e_ref, e_ref_se, e_probe, s: ValidateSettings,
                device) -> tuple[dict, tuple]:
     """Unfitted and fitted luminance error at the same query points: ``(study dict, (fitted volume, E [N, 3]))``."""
-    from .fit import FitOptions, fit
+    from .fit import FitOptions, FitWarning, fit
     from .query import irradiance
 
     t0 = time.perf_counter()
-    fitted = fit(scene, volume, options=FitOptions(seed=s.seed), device=device)
+    with warnings.catch_warnings():  # a declined fit is reported in the study, not as a warning
+        warnings.simplefilter("ignore", FitWarning)
+        fitted = fit(scene, volume, options=FitOptions(seed=s.seed), device=device)
     seconds = time.perf_counter() - t0
     e_fit = np.asarray(irradiance(fitted, query.points, query.normals, device=device), np.float64)
     mean, lum_r, lum_se = _means(e_ref)[0], cv.luminance(e_ref), luminance_stderr(e_ref_se)
@@ -969,6 +971,8 @@ def _fit_study(scene, volume: ProbeVolume, query: QueryPoints, e_ref, e_ref_se, 
     study = {"unfitted": by_kind(e_probe), "fitted": by_kind(e_fit), "fit_seconds": seconds,
              "bake_seconds": volume.metadata.get("bake_seconds_this_run"), "samples": meta["samples"],
              "iterations": meta["iterations"], "options": meta["options"],
+             "declined": bool((meta.get("holdout") or {}).get("declined", False)),
+             "declined_reason": (meta.get("holdout") or {}).get("reason") if meta.get("holdout") else None,
              "points_note": "the fit's samples come from its own seed streams, never these query points"}
     return study, (fitted, e_fit)
 

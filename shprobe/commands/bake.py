@@ -152,11 +152,16 @@ def run(args) -> int:
 
         fit_bar = FitBar(f"fit {scene.name or args.scene}", enabled=not args.no_progress)
         try:
-            fitted = fit(scene, volume, options=fit_options, device=device, threads=args.threads, progress=fit_bar)
+            with warnings.catch_warnings(record=True) as caught:  # a declined fit: one warning line
+                warnings.simplefilter("always")
+                fitted = fit(scene, volume, options=fit_options, device=device, threads=args.threads,
+                             progress=fit_bar)
         except BaseException:
             fit_bar.close(failed=True)
             raise
         fit_bar.close()
+        for w in caught:
+            print(f"warning: {w.message}")
     path = (fitted if fitted is not None else volume).save(args.output)
     import shutil
 

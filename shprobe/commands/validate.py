@@ -59,6 +59,8 @@ def _positive(name: str, value) -> None:
 def _print_fit(f: dict) -> None:
     """Unfitted against fitted, by kind of point (``--fit``)."""
     print(f"fitted volume (the same points; the fit's own {f['samples']['total']} samples, {f['fit_seconds']:.1f} s):")
+    if f.get("declined"):
+        print(f"  the fit was declined, the volume is the bake: {f['declined_reason']}")
     for kind in ("all", "surface", "free"):
         u, g = f["unfitted"][kind], f["fitted"][kind]
         print(f"  {kind:7s} median {u.median:.1%} -> {g.median:.1%}, p95 {u.p95:.1%} -> {g.p95:.1%}, "
