@@ -15,10 +15,12 @@ import argparse
 import json
 import os
 import sys
+import warnings
 
 from shprobe import ProbeGrid, bake, fit
 from shprobe._arrays import resolve_device
 from shprobe._io import atomic_path
+from shprobe.fit import FitWarning
 from shprobe.scenes import load
 from shprobe.validate import default_grid
 
@@ -47,8 +49,13 @@ def run(*, quick: bool = False, device: str = "cpu", threads=None, repeats=None,
             dev = resolve_device(dev_name)
             baked = []
             bake_s = median_time(lambda: baked.append(bake(scene, grid, device=dev, **settings)), repeats, device=dev)
-            fit_s = median_time(lambda: fit(scene, baked[-1], device=dev), repeats, device=dev)
+            fitted = []
+            with warnings.catch_warnings():  # a declined fit costs the same; the record says so
+                warnings.simplefilter("ignore", FitWarning)
+                fit_s = median_time(lambda: fitted.append(fit(scene, baked[-1], device=dev)), repeats, device=dev)
+            holdout = fitted[-1].metadata["fit"].get("holdout") or {}
             records.append({"benchmark": "fit", "scene": name, "impl": f"warp {dev.alias}",
+                            "declined": bool(holdout.get("declined", False)),
                             "threads": 0 if dev.is_cuda else os.cpu_count() or 1, "probes": grid.probe_count,
                             "seconds": fit_s, "bake_seconds": bake_s, "ratio_vs_bake": fit_s / bake_s,
                             "value": fit_s, "unit": "s"})
