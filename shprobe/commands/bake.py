@@ -147,21 +147,10 @@ def run(args) -> int:
             bar.close()
     fitted = None
     if fit_options is not None:
-        from shprobe.commands.fit import FitBar
-        from shprobe.fit import fit
+        from shprobe.commands.fit import fit_with_bar
 
-        fit_bar = FitBar(f"fit {scene.name or args.scene}", enabled=not args.no_progress)
-        try:
-            with warnings.catch_warnings(record=True) as caught:  # a declined fit: one warning line
-                warnings.simplefilter("always")
-                fitted = fit(scene, volume, options=fit_options, device=device, threads=args.threads,
-                             progress=fit_bar)
-        except BaseException:
-            fit_bar.close(failed=True)
-            raise
-        fit_bar.close()
-        for w in caught:
-            print(f"warning: {w.message}")
+        fitted = fit_with_bar(scene, volume, fit_options, device=device, threads=args.threads,
+                              label=scene.name or args.scene, progress=not args.no_progress)
     path = (fitted if fitted is not None else volume).save(args.output)
     import shutil
 

@@ -127,9 +127,27 @@ def summary(volume) -> str:
             f"{f['fit_seconds']:.1f} s{compiled}")
 
 
+
+def fit_with_bar(scene, volume, options, *, device, threads, label: str, progress: bool):
+    """:func:`shprobe.fit.fit` under a :class:`FitBar`, its warnings (a declined fit) printed as one line each."""
+    from shprobe.fit import fit
+
+    bar = FitBar(f"fit {label}", enabled=progress)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fitted = fit(scene, volume, options=options, device=device, threads=threads, progress=bar)
+    except BaseException:
+        bar.close(failed=True)
+        raise
+    bar.close()
+    for w in caught:
+        print(f"warning: {w.message}")
+    return fitted
+
+
 def run(args) -> int:
     from shprobe._arrays import cpu_thread_count, resolve_device
-    from shprobe.fit import fit
     from shprobe.scenes import resolve
     from shprobe.volume import ProbeVolume
 
@@ -142,17 +160,8 @@ def run(args) -> int:
         scene = resolve(args.scene)
     for w in caught:
         print(f"warning: {w.message}")
-    bar = FitBar(f"fit {scene.name or args.scene}", enabled=not args.no_progress)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            fitted = fit(scene, volume, options=options, device=device, threads=args.threads, progress=bar)
-    except BaseException:
-        bar.close(failed=True)
-        raise
-    bar.close()
-    for w in caught:
-        print(f"warning: {w.message}")
+    fitted = fit_with_bar(scene, volume, options, device=device, threads=args.threads,
+                          label=scene.name or args.scene, progress=not args.no_progress)
     path = fitted.save(args.output)
     print(f"wrote {path}: {summary(fitted)}")
     return 0
