@@ -57,6 +57,7 @@ from .scene import (
     surface_albedo,
     surface_emission,
 )
+from .interpolate import vec8f
 from .octahedral import octahedral_texel_direction
 from .sh import sh_basis_func
 
@@ -441,8 +442,6 @@ def accumulate_kernel(order: int):
 
 #: Texels of one probe's visibility map that one thread of :func:`visibility_map_kernel` filters (SIMD lanes).
 MAP_LANES = 8
-
-vec8f = wp.types.vector(length=8, dtype=wp.float32)
 
 
 @wp.func

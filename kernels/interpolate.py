@@ -60,6 +60,7 @@ import functools
 
 import warp as wp
 
+from .octahedral import octahedral_bilinear, sign_not_zero
 from .sh import cosine_lobe_factor, sh_basis_func, sh_vector_type
 
 wp.set_module_options({"enable_backward": False})
@@ -296,7 +297,7 @@ def _visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, m0: vec8f, m
 def _sign_lanes(x: vec8f) -> vec8f:
     s = vec8f(1.0)
     for c in range(8):
-        s[c] = wp.where(x[c] >= 0.0, 1.0, -1.0)
+        s[c] = sign_not_zero(x[c])
     return s
 
 
@@ -305,8 +306,9 @@ def _map_visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, maps: wp
                           idx: vec8i, size: int, nearest: vec8f) -> vec8f:
     """Chebyshev's visibility factor per corner from the corners' octahedral distance maps.
 
-    :func:`shprobe.kernels.octahedral.octahedral_lookup` written across the eight lanes (the
-    encoding and the bilinear weights vectorise; only the texel loads are per corner).
+    :func:`shprobe.kernels.octahedral.octahedral_lookup` across the eight lanes: the encoding
+    and folding vectorise, the bilinear read (:func:`~shprobe.kernels.octahedral.octahedral_bilinear`)
+    is per corner.
     ``nearest``: each corner's smallest mean distance over its map. A bilinear lookup never
     falls below it, so a corner no farther than that from the point is visible and its
     texels are not read (the same result, without the gather).
@@ -328,27 +330,14 @@ def _map_visibility_lanes(px: vec8f, py: vec8f, pz: vec8f, pb: wp.vec3, maps: wp
     oy = wp.cw_mul(qy, inv)
     fx = wp.cw_mul(vec8f(1.0) - wp.abs(oy), _sign_lanes(ox))
     fy = wp.cw_mul(vec8f(1.0) - wp.abs(ox), _sign_lanes(oy))
-    half = 0.5 * float(size)
-    side = size + 2
     mean = vec8f()
     mean2 = vec8f()
     for c in range(8):
         if r[c] <= nearest[c]:
             mean[c] = r[c]  # r > mean fails: visible
         else:
-            u = wp.where(qz[c] < 0.0, fx[c], ox[c])
-            v = wp.where(qz[c] < 0.0, fy[c], oy[c])
-            x = (u + 1.0) * half + 0.5
-            y = (v + 1.0) * half + 0.5
-            x0 = int(x)  # x, y lie in [0.5, size + 0.5]: truncation is the floor, within the border
-            y0 = int(y)
-            ax = x - float(x0)
-            ay = y - float(y0)
-            row0 = (idx[c] * side + y0) * side + x0
-            row1 = row0 + side
-            top = maps[row0] * (1.0 - ax) + maps[row0 + 1] * ax
-            bottom = maps[row1] * (1.0 - ax) + maps[row1 + 1] * ax
-            m = top * (1.0 - ay) + bottom * ay
+            folded = qz[c] < 0.0
+            m = octahedral_bilinear(maps, idx[c], size, wp.where(folded, fx[c], ox[c]), wp.where(folded, fy[c], oy[c]))
             mean[c] = m[0]
             mean2[c] = m[1]
     return _chebyshev_lanes(r, mean, mean2)

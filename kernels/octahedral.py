@@ -11,7 +11,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 __all__ = ["sign_not_zero", "octahedral_encode", "octahedral_decode", "octahedral_texel_direction",
-           "octahedral_texel", "octahedral_lookup"]
+           "octahedral_texel", "octahedral_bilinear", "octahedral_lookup"]
 
 
 @wp.func
@@ -58,12 +58,11 @@ def octahedral_texel(probe: int, x: int, y: int, side: int) -> int:
 
 
 @wp.func
-def octahedral_lookup(maps: wp.array(dtype=wp.vec2), probe: int, size: int, d: wp.vec3) -> wp.vec2:
-    """Bilinear lookup along ``d`` in probe ``probe``'s bordered ``size x size`` map (``size`` = N, interior)."""
-    o = octahedral_encode(d)
+def octahedral_bilinear(maps: wp.array(dtype=wp.vec2), probe: int, size: int, u: float, v: float) -> wp.vec2:
+    """Bilinear read at octahedral coordinates ``(u, v)`` of probe ``probe``'s bordered ``size x size`` map."""
     half = 0.5 * float(size)
-    x = (o[0] + 1.0) * half + 0.5
-    y = (o[1] + 1.0) * half + 0.5
+    x = (u + 1.0) * half + 0.5
+    y = (v + 1.0) * half + 0.5
     x0 = wp.clamp(int(wp.floor(x)), 0, size)
     y0 = wp.clamp(int(wp.floor(y)), 0, size)
     fx = x - float(x0)
@@ -74,3 +73,10 @@ def octahedral_lookup(maps: wp.array(dtype=wp.vec2), probe: int, size: int, d: w
     top = maps[row0] * (1.0 - fx) + maps[row0 + 1] * fx
     bottom = maps[row1] * (1.0 - fx) + maps[row1 + 1] * fx
     return top * (1.0 - fy) + bottom * fy
+
+
+@wp.func
+def octahedral_lookup(maps: wp.array(dtype=wp.vec2), probe: int, size: int, d: wp.vec3) -> wp.vec2:
+    """Bilinear lookup along ``d`` in probe ``probe``'s bordered ``size x size`` map (``size`` = N, interior)."""
+    o = octahedral_encode(d)
+    return octahedral_bilinear(maps, probe, size, o[0], o[1])

@@ -288,11 +288,11 @@ class _Checkpoint:
                     raise VolumeFormatError(
                         mpath, f"checkpoint was written for a different bake ({key} differs); remove it or drop --resume"
                     )
+            fields = cls.FIELDS + (("visibility_map",) if manifest["settings"].get("visibility_map_size") else ())
             for f in sorted(path.glob("brick_*.npz")):
                 arrays, meta = read_npz(f, expect_format=CHECKPOINT_FORMAT, expect_version=CHECKPOINT_VERSION)
                 start, stop = int(meta["start"]), int(meta["stop"])
                 n = stop - start
-                fields = cls.FIELDS + (("visibility_map",) if manifest["settings"].get("visibility_map_size") else ())
                 for name in fields:
                     if name not in arrays or arrays[name].shape[:1] != (n,):
                         raise VolumeFormatError(f, f"brick array {name!r} missing or of the wrong length")
