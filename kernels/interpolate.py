@@ -82,6 +82,8 @@ __all__ = [
     "irradiance_kernel",
     "probe_irradiance_kernel",
     "row_loader",
+    "leaf_at",
+    "leaf_index_kernel",
 ]
 
 #: Distance, in cells of the smallest spacing, under which a probe counts as at the shading point.
@@ -180,11 +182,19 @@ class VolumeData:
     use_validity: int
     use_backface: int
     use_visibility: int
-
-
-@wp.func
-def _probe_index(vol: VolumeData, i: int, j: int, k: int) -> int:
-    return i + vol.resolution[0] * (j + vol.resolution[1] * k)
+    octree: int
+    """0: a uniform lattice (``resolution`` probes per axis); 1: an octree of leaves (:mod:`shprobe.adaptive`):
+    ``inv_spacing`` is then that of the finest lattice, whose ``lookup_res`` cells each name their leaf."""
+    lookup_res: wp.vec3i
+    """Finest-lattice cells per axis (octree)."""
+    leaf_of_cell: wp.array(dtype=wp.int32)
+    """[lookup cells] leaf covering each finest cell, x fastest (octree; one entry otherwise)."""
+    leaf_origin: wp.array(dtype=wp.vec3)
+    """[leaf_count] low corner of each leaf, volume frame relative to ``origin``, metres (octree)."""
+    leaf_inv_size: wp.array(dtype=wp.vec3)
+    """[leaf_count] 1 / the leaf's size along each local axis, 1/m (octree)."""
+    leaf_probes: wp.array(dtype=vec8i)
+    """[leaf_count] the leaf's corner probes, corner ``c`` at offsets ``(c & 1, (c >> 1) & 1, (c >> 2) & 1)`` (octree)."""
 
 
 @wp.func
@@ -196,14 +206,36 @@ def _axis_cell(g: float, n: int):
 
 
 @wp.func
-def _lattice(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
-    """``(pl, pb, bx, by, bz, idx, tri)``: the point and the biased point in the volume's frame,
-    the cell's corner, the eight probe indices and the trilinear weights."""
+def cell_index(vol: VolumeData, bx: int, by: int, bz: int) -> int:
+    """Row of cell ``(bx, by, bz)`` (its lowest corner) in a ``cells`` table: ``CELL_FIELDS`` rows per cell."""
+    return (bx + wp.max(vol.resolution[0] - 1, 1) * (by + wp.max(vol.resolution[1] - 1, 1) * bz)) * CELL_FIELDS
+
+
+@wp.func
+def _biased(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
+    """``(pl, pb)``: the point and the biased point in the volume's frame, relative to its origin."""
     # everything in the volume's frame: lengths and dot products are unchanged by the rotation
     pl = vol.to_local * (p - vol.origin)
     pb = pl + nl * vol.normal_bias
     if vol.view_bias != 0.0:
         pb = pb + (vol.to_local * wo) * vol.view_bias
+    return pl, pb
+
+
+@wp.func
+def _trilinear(a: wp.vec3) -> vec8f:
+    """The eight corners' trilinear weights at fractions ``a`` of a cell."""
+    bx0 = 1.0 - a[0]
+    by0 = 1.0 - a[1]
+    bz0 = 1.0 - a[2]
+    return vec8f(bx0 * by0 * bz0, a[0] * by0 * bz0, bx0 * a[1] * bz0, a[0] * a[1] * bz0,
+                 bx0 * by0 * a[2], a[0] * by0 * a[2], bx0 * a[1] * a[2], a[0] * a[1] * a[2])
+
+
+@wp.func
+def _uniform_cell(vol: VolumeData, pb: wp.vec3):
+    """``(row, idx, alpha)`` of the lattice cell around ``pb``: its first ``cells`` table row, its corner
+    probes and the point's fractions in it."""
     g = wp.cw_mul(pb, vol.inv_spacing)
     bx, ax = _axis_cell(g[0], vol.resolution[0])
     by, ay = _axis_cell(g[1], vol.resolution[1])
@@ -219,18 +251,42 @@ def _lattice(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
     r11 = nx * (y1 + ny * z1)
     # corner c has offsets (c & 1, (c >> 1) & 1, (c >> 2) & 1)
     idx = vec8i(bx + r00, x1 + r00, bx + r10, x1 + r10, bx + r01, x1 + r01, bx + r11, x1 + r11)
-    bx0 = 1.0 - ax
-    by0 = 1.0 - ay
-    bz0 = 1.0 - az
-    tri = vec8f(bx0 * by0 * bz0, ax * by0 * bz0, bx0 * ay * bz0, ax * ay * bz0,
-                bx0 * by0 * az, ax * by0 * az, bx0 * ay * az, ax * ay * az)
-    return pl, pb, bx, by, bz, idx, tri
+    return cell_index(vol, bx, by, bz), idx, wp.vec3(ax, ay, az)
 
 
 @wp.func
-def cell_index(vol: VolumeData, bx: int, by: int, bz: int) -> int:
-    """Row of cell ``(bx, by, bz)`` (its lowest corner) in a ``cells`` table: ``CELL_FIELDS`` rows per cell."""
-    return (bx + wp.max(vol.resolution[0] - 1, 1) * (by + wp.max(vol.resolution[1] - 1, 1) * bz)) * CELL_FIELDS
+def leaf_at(vol: VolumeData, pb: wp.vec3) -> int:
+    """The octree leaf covering grid-frame point ``pb`` (outside the box: the nearest border leaf)."""
+    g = wp.cw_mul(pb, vol.inv_spacing)
+    res = vol.lookup_res
+    cx = wp.clamp(int(wp.floor(g[0])), 0, res[0] - 1)
+    cy = wp.clamp(int(wp.floor(g[1])), 0, res[1] - 1)
+    cz = wp.clamp(int(wp.floor(g[2])), 0, res[2] - 1)
+    return vol.leaf_of_cell[cx + res[0] * (cy + res[1] * cz)]
+
+
+@wp.func
+def _octree_cell(vol: VolumeData, pb: wp.vec3):
+    """:func:`_uniform_cell` for an octree volume: the leaf around ``pb``, found through the indirection grid."""
+    leaf = leaf_at(vol, pb)
+    a = wp.cw_mul(pb - vol.leaf_origin[leaf], vol.leaf_inv_size[leaf])
+    a = wp.vec3(wp.clamp(a[0], 0.0, 1.0), wp.clamp(a[1], 0.0, 1.0), wp.clamp(a[2], 0.0, 1.0))
+    return leaf * CELL_FIELDS, vol.leaf_probes[leaf], a
+
+
+@wp.func
+def _lattice(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
+    """``(pl, pb, row, idx, tri)``: the point and the biased point in the volume's frame, the cell's first
+    ``cells`` table row, its eight probe indices and their trilinear weights (either layout, run-time switch)."""
+    pl, pb = _biased(vol, p, nl, wo)
+    row = int(0)
+    idx = vec8i()
+    a = wp.vec3()
+    if vol.octree != 0:
+        row, idx, a = _octree_cell(vol, pb)
+    else:
+        row, idx, a = _uniform_cell(vol, pb)
+    return pl, pb, row, idx, _trilinear(a)
 
 
 @wp.func
@@ -418,7 +474,7 @@ def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
 
     The weights switched at run time by ``vol.use_*``, read from the per-probe arrays.
     """
-    pl, pb, bx, by, bz, idx, w = _lattice(vol, p, nl, wo)
+    pl, pb, row, idx, w = _lattice(vol, p, nl, wo)
     shaped = vol.use_backface != 0 or vol.use_visibility != 0
     if shaped:
         w = wp.max(w, vec8f(TRILINEAR_FLOOR))
@@ -457,23 +513,29 @@ def corner_weights_local(vol: VolumeData, p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
 
 
 @functools.lru_cache(maxsize=None)
-def corner_weights_func(validity: bool, backface: bool, visibility: bool, octahedral: bool = False):
+def corner_weights_func(validity: bool, backface: bool, visibility: bool, octahedral: bool = False,
+                        octree: bool = False):
     """``@wp.func (vol, cells, p, nl, wo) -> (vec8i, vec8f)``: :func:`corner_weights_local` with the
     switches fixed at build time and the corner data read from a ``cells`` table (``[cell_count *
-    CELL_FIELDS] vec8f``, see :data:`CELL_FIELDS`); ``vol.use_*`` are not read. ``octahedral``:
-    the visibility moments come from ``vol.visibility_map`` (which must then have ``map_size > 0``)
-    instead of the table's order-1 rows."""
+    CELL_FIELDS] vec8f``, see :data:`CELL_FIELDS`; one cell per octree leaf); ``vol.use_*`` and
+    ``vol.octree`` are not read. ``octahedral``: the visibility moments come from ``vol.visibility_map``
+    (which must then have ``map_size > 0``) instead of the table's order-1 rows. ``octree``: the volume
+    is an octree (the leaf is found through ``vol.leaf_of_cell``), else a uniform lattice."""
     validity, backface, visibility, octahedral = bool(validity), bool(backface), bool(visibility), bool(octahedral)
+    octree = bool(octree)
     shaped = backface or visibility
     load_cell = row_loader(vec8f)
     CELL_QUADS = 2  # a cell row is read whole: 8 floats
 
     def weights(vol: VolumeData, cells: wp.array(dtype=vec8f), p: wp.vec3, nl: wp.vec3, wo: wp.vec3):
-        pl, pb, bx, by, bz, idx, w = _lattice(vol, p, nl, wo)
+        pl, pb = _biased(vol, p, nl, wo)
+        if wp.static(octree):
+            row, idx, a = _octree_cell(vol, pb)
+        else:
+            row, idx, a = _uniform_cell(vol, pb)
+        w = _trilinear(a)
         if wp.static(shaped):
             w = wp.max(w, vec8f(TRILINEAR_FLOOR))
-        if wp.static(validity or shaped):
-            row = cell_index(vol, bx, by, bz)
         if wp.static(validity):
             w = wp.cw_mul(w, load_cell(cells, row + 3, CELL_QUADS))
         if wp.static(shaped):
@@ -499,7 +561,8 @@ def corner_weights_func(validity: bool, backface: bool, visibility: bool, octahe
         # else: plain trilinear weights, which sum to 1 up to rounding
         return idx, w
 
-    return wp.func(weights, name=f"corner_weights_v{int(validity)}b{int(backface)}s{int(visibility)}o{int(octahedral)}")
+    tag = f"v{int(validity)}b{int(backface)}s{int(visibility)}o{int(octahedral)}t{int(octree)}"
+    return wp.func(weights, name=f"corner_weights_{tag}")
 
 
 @functools.lru_cache(maxsize=None)
@@ -578,10 +641,10 @@ def _query_directions(vol: VolumeData, normals: wp.array(dtype=wp.vec3), view_di
 
 @functools.lru_cache(maxsize=None)
 def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, visibility: bool = True,
-                      octahedral: bool = False):
+                      octahedral: bool = False, octree: bool = False):
     """Kernel ``(base, vol, cells, coeffs, points [N] vec3, normals [N] vec3, view_dirs [N or 1] vec3, has_view)
     -> (out [N] vec3)``, with the given weights (``vol.use_*`` are not read; ``octahedral``: visibility
-    from the volume's octahedral maps, see :func:`corner_weights_func`).
+    from the volume's octahedral maps; ``octree``: an adaptive volume; see :func:`corner_weights_func`).
 
     Irradiance ``E(n) = sum_lm Y_lm(R^T n) sum_c w_c A_l L_c,lm`` of the blended probes, W/m^2:
     ``cells`` is the volume's corner table (:data:`CELL_FIELDS`; any ``vec8f`` array when
@@ -590,7 +653,7 @@ def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, 
     """
     K = (int(order) + 1) ** 2
     basis = sh_basis_func(order)
-    weights = corner_weights_func(validity, backface, visibility, octahedral)
+    weights = corner_weights_func(validity, backface, visibility, octahedral, octree)
     vec_t = irradiance_vector_type(order)
     load_coeffs = row_loader(vec_t)
     COEFF_QUADS = (3 * K + 3) // 4
@@ -620,6 +683,7 @@ def irradiance_kernel(order: int, validity: bool = True, backface: bool = True, 
         out[i] = e
 
     tag = f"v{int(bool(validity))}b{int(bool(backface))}s{int(bool(visibility))}o{int(bool(octahedral))}"
+    tag += f"t{int(bool(octree))}"
     return wp.kernel(query_irradiance, module="unique", enable_backward=False, name=f"query_irradiance_o{order}_{tag}")
 
 
@@ -654,3 +718,10 @@ def probe_irradiance_kernel(order: int):
 
     return wp.kernel(query_irradiance_probes, module="unique", enable_backward=False,
                      name=f"query_irradiance_probes_o{order}")
+
+
+@wp.kernel(enable_backward=False)
+def leaf_index_kernel(base: int, vol: VolumeData, points: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.int32)):
+    """The octree leaf holding each world point ``[N]`` (no biases): :func:`leaf_at`, for tests and tools."""
+    i = base + wp.tid()
+    out[i] = leaf_at(vol, vol.to_local * (points[i] - vol.origin))

@@ -169,7 +169,7 @@ def nearest_probe_grid(vol: VolumeData, o: wp.vec3, d: wp.vec3, radius: float, t
 def render_kernel(order: int):
     """Kernel ``(base, scene, materials, vol, tables, probe_state [P] int32, origins, dirs [N] vec3, mode,
     probe_radius, probe_walk, t_max) -> (out [N] vec3)``; ``probe_walk`` 1 finds probe spheres with
-    :func:`nearest_probe_grid`, 0 by testing every probe."""
+    :func:`nearest_probe_grid` (uniform volumes), 0 (and every octree volume) by testing every probe."""
     shade_point = shade_point_func(order)
     basis = sh_basis_func(order)
     lobe = lobe_vector(order)
@@ -200,7 +200,7 @@ def render_kernel(order: int):
         if mode == RENDER_PROBES:
             probe = int(-1)
             t_probe = t_hit
-            if probe_walk != 0:
+            if probe_walk != 0 and vol.octree == 0:  # the walk needs a uniform lattice
                 probe, t_probe = nearest_probe_grid(vol, o, d, probe_radius, t_hit)
             else:
                 probe, t_probe = nearest_probe(vol, o, d, probe_radius, t_hit)

@@ -49,6 +49,7 @@ from . import conventions as cv
 from ._arrays import cpu_thread_count, resolve_device
 from ._io import atomic_path
 from .errors import InvalidArgumentError, ShprobeError, VolumeFormatError
+from .adaptive import AdaptiveGrid
 from .grid import ProbeGrid
 from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume, read_npz, write_npz
 
@@ -337,14 +338,17 @@ class _Checkpoint:
 # dilation
 
 
-def dilate(grid: ProbeGrid, filled: np.ndarray, fields: dict[str, np.ndarray]) -> np.ndarray:
+def dilate(grid: ProbeGrid | AdaptiveGrid, filled: np.ndarray, fields: dict[str, np.ndarray]) -> np.ndarray:
     """Fill probes where ``filled`` is False from filled neighbours, ring by ring, in place.
 
-    Each round, every unfilled probe with at least one filled probe among its 26 lattice
-    neighbours takes their mean (of every array in ``fields``, each ``[probe_count, ...]``)
-    and counts as filled from the next round on. Returns the updated ``filled`` mask
-    (still False only where no probe was ever filled).
+    Each round, every unfilled probe with at least one filled probe among its neighbours
+    (the 26 lattice neighbours; on an :class:`~shprobe.adaptive.AdaptiveGrid`, the probes
+    sharing a leaf with it) takes their mean (of every array in ``fields``, each
+    ``[probe_count, ...]``) and counts as filled from the next round on. Returns the updated
+    ``filled`` mask (still False only where no probe was ever filled).
     """
+    if isinstance(grid, AdaptiveGrid):
+        return _dilate_table(grid.neighbour_table(), filled, fields)
     nx, ny, nz = grid.resolution
     filled = np.asarray(filled, dtype=bool).reshape(-1).copy()
     flat = {k: v.reshape(filled.shape[0], -1) for k, v in fields.items()}
@@ -376,6 +380,29 @@ def dilate(grid: ProbeGrid, filled: np.ndarray, fields: dict[str, np.ndarray]) -
     return filled
 
 
+def _dilate_table(table: np.ndarray, filled: np.ndarray, fields: dict[str, np.ndarray]) -> np.ndarray:
+    """:func:`dilate` over a neighbour table ``[probe_count, K]`` (ascending indices, -1 padded)."""
+    filled = np.asarray(filled, dtype=bool).reshape(-1).copy()
+    flat = {k: v.reshape(filled.shape[0], -1) for k, v in fields.items()}
+    while True:
+        todo = np.nonzero(~filled)[0]
+        if todo.size == 0:
+            break
+        nb = table[todo]
+        ok = (nb >= 0) & filled[np.maximum(nb, 0)]
+        count = ok.sum(axis=1)
+        grow = count > 0
+        if not grow.any():
+            break
+        for k, v in flat.items():
+            sums = np.zeros((todo.size, v.shape[1]), dtype=np.float64)
+            for col in range(nb.shape[1]):  # a fixed order: the same float64 sums every run
+                sums += np.where(ok[:, col, None], v[np.maximum(nb[:, col], 0)].astype(np.float64), 0.0)
+            v[todo[grow]] = (sums[grow] / count[grow][:, None]).astype(v.dtype)
+        filled[todo[grow]] = True
+    return filled
+
+
 # --------------------------------------------------------------------------------------
 # the bake
 
@@ -383,7 +410,7 @@ def dilate(grid: ProbeGrid, filled: np.ndarray, fields: dict[str, np.ndarray]) -
 class _Baker:
     """One bake's device state: the scene on the device, the kernels and the brick loop."""
 
-    def __init__(self, scene, grid: ProbeGrid, settings: BakeSettings, device, threads: int | None,
+    def __init__(self, scene, grid: ProbeGrid | AdaptiveGrid, settings: BakeSettings, device, threads: int | None,
                  bvh_constructor: str, leaf_size: int | None):
         from .kernels import bake as kb
 
@@ -704,7 +731,7 @@ def _check_volume_fits(probe_count: int, coeff_count: int, map_size: int) -> Non
 
 def bake(
     scene,
-    grid: ProbeGrid,
+    grid: ProbeGrid | AdaptiveGrid,
     *,
     rays_per_probe: int | None = None,
     bounces: int | None = None,
@@ -747,8 +774,8 @@ def bake(
     :attr:`_Baker.MAX_LAUNCH_RAYS`; never changes the result). Returns a
     :class:`~shprobe.volume.ProbeVolume`.
     """
-    if not isinstance(grid, ProbeGrid):
-        raise InvalidArgumentError("grid", f"must be a ProbeGrid, got {type(grid).__name__}")
+    if not isinstance(grid, (ProbeGrid, AdaptiveGrid)):
+        raise InvalidArgumentError("grid", f"must be a ProbeGrid or an AdaptiveGrid, got {type(grid).__name__}")
     scene = _as_scene(scene)
     base = settings if settings is not None else BakeSettings()
     if not isinstance(base, BakeSettings):
@@ -854,6 +881,9 @@ def bake(
         if not filled.all():
             # no valid probe anywhere to fill from: leave zeros, the state says INVALID
             pass
+    if isinstance(grid, AdaptiveGrid):  # hanging probes take their coarser leaf's values
+        out["coefficients"] = grid.stitch(out["coefficients"])
+        out["standard_error"] = grid.stitch(out["standard_error"], squared=True)
     elapsed = time.perf_counter() - t0
     volume = ProbeVolume(
         grid=grid,

@@ -174,6 +174,7 @@ from . import conventions as cv
 from ._arrays import cpu_thread_count, launch_split, resolve_device
 from .bake import (CPU_BVH_LEAF_SIZE, BakeSettings, _as_scene, _Baker, _default_brick_size, _fingerprint,
                    _has_geometry, dilate)
+from .adaptive import AdaptiveGrid
 from .errors import FitError, InvalidArgumentError
 from .kernels import fit as kfit
 from .kernels import interpolate as kint
@@ -694,17 +695,53 @@ def _scales(volume: ProbeVolume, rows: FitRows, options: FitOptions, denominator
     return np.maximum(denominators, floor), np.maximum(mean_irradiance, floor)
 
 
-def _entries(rows: FitRows, kept: np.ndarray, row_scale: np.ndarray, probe_scale: np.ndarray,
+def _entries(idx: np.ndarray, weights: np.ndarray, kept: np.ndarray, row_scale: np.ndarray, probe_scale: np.ndarray,
              unknown_of: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The rows' CSR list over the rows with an unknown: ``(row_of [R'], row_start [R'+1], entry_unknown [E],
-    entry_weight [E])``, entries in corner order within each row."""
+    """The CSR list of rows with probes ``idx [R, C]`` and weights ``[R, C]`` over the rows with an unknown:
+    ``(row_of [R'], row_start [R'+1], entry_unknown [E], entry_weight [E])``, entries in column order within
+    each row."""
     row_of = np.nonzero(kept.any(axis=1))[0]
     kr = kept[row_of]
-    entry_unknown = unknown_of[rows.idx[row_of][kr]]
-    entry_weight = (row_scale[row_of, None] * rows.weights[row_of])[kr] * probe_scale[entry_unknown]
+    entry_unknown = unknown_of[idx[row_of][kr]]
+    entry_weight = (row_scale[row_of, None] * weights[row_of])[kr] * probe_scale[entry_unknown]
     row_start = np.zeros(row_of.size + 1, np.int64)
     np.cumsum(kr.sum(axis=1), out=row_start[1:])
     return row_of, row_start.astype(np.int32), entry_unknown.astype(np.int32), entry_weight
+
+
+def _hanging_sources(grid: AdaptiveGrid) -> tuple[np.ndarray, np.ndarray]:
+    """``(probe [P, W], weight [P, W])``: every probe as a combination of probes that are not hanging (itself
+    with weight 1, or what :meth:`AdaptiveGrid.stitch` sets it from, chains resolved), zero-padded."""
+    resolved: dict[int, dict[int, float]] = {}
+    for h, src, wts in zip(grid.hanging, grid.hanging_sources, grid.hanging_weights):
+        acc: dict[int, float] = {}
+        for p, w in zip(src.tolist(), wts.tolist()):
+            for q, v in (resolved[p].items() if p in resolved else ((p, 1.0),)):
+                acc[q] = acc.get(q, 0.0) + w * v
+        resolved[int(h)] = {q: v for q, v in sorted(acc.items()) if v != 0.0}
+    width = max([1] + [len(v) for v in resolved.values()])
+    probe = np.zeros((grid.probe_count, width), np.int64)
+    weight = np.zeros((grid.probe_count, width), np.float64)
+    probe[:, 0] = np.arange(grid.probe_count)
+    weight[:, 0] = 1.0
+    for h, combo in resolved.items():
+        probe[h], weight[h] = 0, 0.0
+        probe[h, :len(combo)] = list(combo)
+        weight[h, :len(combo)] = list(combo.values())
+    return probe, weight
+
+
+def expand_hanging(volume: ProbeVolume, idx: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Rows' corners ``idx``/``weights`` ``[R, 8]`` with every hanging probe of an adaptive volume replaced by
+    the probes it is stitched from: ``(idx [R, C], weights [R, C], real [R, C] bool)`` (``real``: not padding).
+    A uniform volume's rows come back as they are."""
+    grid = volume.grid
+    if not isinstance(grid, AdaptiveGrid) or grid.hanging.size == 0:
+        return idx, weights, np.ones(idx.shape, bool)
+    probe, weight = _hanging_sources(grid)
+    n = idx.shape[0]
+    return (probe[idx].reshape(n, -1), (weights[:, :, None] * weight[idx]).reshape(n, -1),
+            (weight[idx] != 0.0).reshape(n, -1))
 
 
 def _neighbour_csr(pairs: np.ndarray, unknown_count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -724,7 +761,10 @@ def assemble(volume: ProbeVolume, rows: FitRows, options: FitOptions, denominato
     robust weights ``rho_r`` (default 1); ``prior_weight``: instead of ``options.prior_weight``;
     ``neighbours``: the ``(neighbour_start, neighbour)`` of an earlier problem of the same rows and options
     (the pairs depend on the rows' corners only), to skip finding them again."""
-    unknown_probe = np.nonzero(volume.valid)[0]
+    free = volume.valid.copy()
+    if isinstance(volume.grid, AdaptiveGrid):
+        free[volume.grid.hanging] = False  # stitched from their coarser neighbours: not unknowns of their own
+    unknown_probe = np.nonzero(free)[0]
     if unknown_probe.size == 0:
         raise FitError("volume", "has no valid probe to fit")
     unknown_of = np.full(volume.probe_count, -1, np.int64)
@@ -733,8 +773,10 @@ def assemble(volume: ProbeVolume, rows: FitRows, options: FitOptions, denominato
     d_row, probe_scale = _scales(volume, rows, options, source, unknown_probe)
     weight = rows.share if robust is None else rows.share * np.asarray(robust, np.float64)
     row_scale = np.sqrt(weight) / d_row
-    kept = volume.valid[rows.idx] & (rows.weights >= options.min_corner_weight)
-    row_of, row_start, entry_unknown, entry_weight = _entries(rows, kept, row_scale, probe_scale, unknown_of)
+    kept = free[rows.idx] & (rows.weights >= options.min_corner_weight)
+    idx_x, w_x, real = expand_hanging(volume, rows.idx, rows.weights)
+    kept_x = real & free[idx_x] & (w_x >= options.min_corner_weight)
+    row_of, row_start, entry_unknown, entry_weight = _entries(idx_x, w_x, kept_x, row_scale, probe_scale, unknown_of)
     if row_of.size == 0:
         raise FitError("samples", "no sample constrains a valid probe (every blend weight is below "
                                   "min_corner_weight or on invalid probes)")
@@ -936,6 +978,8 @@ def fitted_coefficients(volume: ProbeVolume, problem: FitProblem, z: np.ndarray)
     valid = volume.valid
     if not valid.all():
         dilate(volume.grid, valid, {"coefficients": coeffs})
+    if isinstance(volume.grid, AdaptiveGrid):  # the hanging probes follow their sources, as the problem models
+        coeffs = volume.grid.stitch(coeffs)
     return coeffs
 
 

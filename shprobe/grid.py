@@ -208,6 +208,13 @@ class ProbeGrid:
         """World directions ``[..., 3]`` in the volume's frame (``rotation.T @ w``)."""
         return np.asarray(dirs, dtype=np.float64) @ self.rotation
 
+    def describe(self) -> str:
+        """One line: probes, resolution and spacing."""
+        nx, ny, nz = self.resolution
+        rot = ", rotated" if self.is_rotated else ""
+        spacing = " x ".join(f"{v:.3g}" for v in self.spacing)
+        return f"uniform: {self.probe_count} probes ({nx} x {ny} x {nz}) {spacing} m apart{rot}"
+
     # -- serialisation --------------------------------------------------------------
 
     def to_dict(self) -> dict:

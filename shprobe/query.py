@@ -33,6 +33,7 @@ import warp as wp
 from . import conventions as cv
 from ._arrays import (check_array, check_device_array, device_vec3_view as _device_vec3, is_warp_array, launch_split,
                       resolve_device)
+from .adaptive import AdaptiveGrid
 from .errors import InvalidArgumentError
 from .kernels import interpolate as kint
 from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume
@@ -102,11 +103,45 @@ class DeviceVolume:
         self.to_local = wp.mat33(*grid.rotation.T.astype(np.float32).reshape(-1))
         self.origin = wp.vec3(*grid.origin.astype(np.float32))
         self.inv_spacing = wp.vec3(*(1.0 / grid.spacing).astype(np.float32))
-        self.resolution = wp.vec3i(*grid.resolution)
+        self.octree = isinstance(grid, AdaptiveGrid)
+        self._upload_layout(grid)
         self.all_invalid = not bool(np.any(volume.state != ProbeState.INVALID))
         self._cells = None
         self._irradiance_coeffs = None
         self._no_cells = None
+
+    def _upload_layout(self, grid) -> None:
+        """The lattice's resolution, or the octree's indirection grid and leaves (one-entry placeholders
+        for the layout not used: the kernels read only the fields of the volume's layout)."""
+        dev = self.device
+        if self.octree:
+            self.resolution = wp.vec3i(1, 1, 1)
+            self.lookup_res = wp.vec3i(*(int(v) for v in grid.lattice))
+            self.leaf_of_cell = wp.array(grid.leaf_of_cell.astype(np.int32), dtype=wp.int32, device=dev)
+            size = grid.level_scale[grid.leaf_level] * grid.spacing
+            self.leaf_origin = wp.array((grid.leaf_origin * grid.spacing).astype(np.float32), dtype=wp.vec3, device=dev)
+            self.leaf_inv_size = wp.array((1.0 / size).astype(np.float32), dtype=wp.vec3, device=dev)
+            self.leaf_probes = wp.array(grid.leaf_probes.astype(np.int32), dtype=kint.vec8i, device=dev)
+        else:
+            self.resolution = wp.vec3i(*grid.resolution)
+            self.lookup_res = wp.vec3i(1, 1, 1)
+            self.leaf_of_cell = wp.zeros(1, dtype=wp.int32, device=dev)
+            self.leaf_origin = wp.zeros(1, dtype=wp.vec3, device=dev)
+            self.leaf_inv_size = wp.zeros(1, dtype=wp.vec3, device=dev)
+            self.leaf_probes = wp.zeros(1, dtype=kint.vec8i, device=dev)
+
+    def corner_probes(self) -> np.ndarray:
+        """``[cell_count, 8]`` int64 the corner probes of every lattice cell (uniform) or leaf (octree),
+        in the order of the ``cells`` table."""
+        if self.octree:
+            return self.volume.grid.leaf_probes.astype(np.int64)
+        res = np.array([self.resolution[0], self.resolution[1], self.resolution[2]], dtype=np.int64)
+        cres = np.maximum(res - 1, 1)
+        c = np.arange(int(np.prod(cres)), dtype=np.int64)
+        corner = np.stack([c % cres[0], (c // cres[0]) % cres[1], c // (cres[0] * cres[1])], axis=1)
+        offsets = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)])  # corner k's offset
+        coords = np.minimum(corner[:, None, :] + offsets[None], res - 1)  # [cells, 8, 3]
+        return coords[..., 0] + res[0] * (coords[..., 1] + res[1] * coords[..., 2])
 
     # Tables of the irradiance query (kernels.interpolate.irradiance_kernel), built on first use
     # from the arrays uploaded above, so they match them even if the host volume changed since.
@@ -121,14 +156,8 @@ class DeviceVolume:
                 self._no_cells = wp.zeros(1, dtype=kint.vec8f, device=self.device)
             return self._no_cells
         if self._cells is None:
-            res = np.array([self.resolution[0], self.resolution[1], self.resolution[2]], dtype=np.int64)
-            cres = np.maximum(res - 1, 1)
-            c = np.arange(int(np.prod(cres)), dtype=np.int64)
-            corner = np.stack([c % cres[0], (c // cres[0]) % cres[1], c // (cres[0] * cres[1])], axis=1)
-            offsets = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)])  # corner k's offset
-            coords = np.minimum(corner[:, None, :] + offsets[None], res - 1)  # [cells, 8, 3]
-            idx = coords[..., 0] + res[0] * (coords[..., 1] + res[1] * coords[..., 2])
-            table = np.empty((c.size, kint.CELL_FIELDS, 8), np.float32)
+            idx = self.corner_probes()
+            table = np.empty((idx.shape[0], kint.CELL_FIELDS, 8), np.float32)
             table[:, 0:3] = self.probe_local.numpy()[idx].transpose(0, 2, 1)
             valid = self.probe_valid.numpy()[idx]
             table[:, 3] = np.where(valid.any(axis=1, keepdims=True), valid, 1)
@@ -174,6 +203,12 @@ class DeviceVolume:
         d.use_validity = int(bool(validity))
         d.use_backface = int(bool(backface))
         d.use_visibility = int(bool(visibility))
+        d.octree = int(self.octree)
+        d.lookup_res = self.lookup_res
+        d.leaf_of_cell = self.leaf_of_cell
+        d.leaf_origin = self.leaf_origin
+        d.leaf_inv_size = self.leaf_inv_size
+        d.leaf_probes = self.leaf_probes
         return d
 
     def __repr__(self) -> str:
@@ -435,7 +470,8 @@ def irradiance(
     # kernels.interpolate.probe_irradiance_kernel; bench_query times both on CUDA)
     use_tables = not dev.is_cuda if LAYOUT is None else LAYOUT == "tables"
     if use_tables:
-        kernel = kint.irradiance_kernel(dv.order, validity, backface, visibility, visibility and dv.map_size > 0)
+        kernel = kint.irradiance_kernel(dv.order, validity, backface, visibility, visibility and dv.map_size > 0,
+                                        dv.octree)
     else:
         kernel = kint.probe_irradiance_kernel(dv.order)
     if count == 0:
@@ -468,16 +504,11 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
         wo = np.zeros_like(p)
     nb, vb = default_biases(vol, normal_bias, view_bias, visibility=visibility, has_view=has_view)
     grid = vol.grid
-    res = np.asarray(grid.resolution)
     pb = p + nb * n + vb * wo
-    g = np.clip(grid.world_to_grid(pb), 0.0, res - 1)
-    base = np.minimum(np.floor(g).astype(np.int64), np.maximum(res - 2, 0))
-    alpha = g - base
+    idx, alpha = cell_corners_f64(grid, pb)
     positions = vol.positions()
     valid = vol.state != ProbeState.INVALID
     offs = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)])  # [8, 3]
-    coords = np.minimum(base[:, None, :] + offs[None], res - 1)  # [N, 8, 3]
-    idx = coords[..., 0] + res[0] * (coords[..., 1] + res[1] * coords[..., 2])
     tri = np.prod(np.where(offs[None] == 1, alpha[:, None, :], 1.0 - alpha[:, None, :]), axis=2)
     shaped = backface or visibility
     if shaped:
@@ -517,6 +548,20 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
     total = w.sum(axis=1, keepdims=True)
     w = np.where(total > 0, w / np.where(total > 0, total, 1.0), w)
     return idx, w
+
+
+def cell_corners_f64(grid, points) -> tuple[np.ndarray, np.ndarray]:
+    """The eight corner probes ``[N, 8]`` of the cell (uniform) or leaf (octree) around each world point
+    ``[N, 3]`` and the point's fractions in it ``[N, 3]`` (clamped: points outside take the border's)."""
+    offs = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)])  # [8, 3]
+    if isinstance(grid, AdaptiveGrid):
+        leaf, alpha = grid.locate(grid.to_local(points))
+        return grid.leaf_probes[leaf], alpha
+    res = np.asarray(grid.resolution)
+    g = np.clip(grid.world_to_grid(points), 0.0, res - 1)
+    base = np.minimum(np.floor(g).astype(np.int64), np.maximum(res - 2, 0))
+    coords = np.minimum(base[:, None, :] + offs[None], res - 1)  # [N, 8, 3]
+    return coords[..., 0] + res[0] * (coords[..., 1] + res[1] * coords[..., 2]), g - base
 
 
 def _distance_moments_f64(vol: ProbeVolume, idx: np.ndarray, local: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@
 ``scatter.png``         E_ref against E_probe (luminance) at the query points
 ``convergence.png``     error against rays per probe and against probe spacing
 ``probes.png``          probe positions and states over the scene, two projections
+``probe_levels.png``    an adaptive volume's probes by octree level (and the stitched ones), two projections
 ``validity.png``        the render's view, surfaces coloured by the states of the probes they blend
 ``error_breakdown.png`` error by distance to the nearest surface and by encoding
 """
@@ -31,6 +32,8 @@ __all__ = ["write_report", "FIGURES"]
 
 FIGURES = ("reference.png", "probe.png", "error_heatmap.png", "scatter.png", "convergence.png", "probes.png",
            "validity.png", "error_breakdown.png")
+#: Figures written only for some volumes (``probe_levels.png``: adaptive ones).
+OPTIONAL_FIGURES = ("probe_levels.png",)
 
 #: Colour-bar ceiling of the error heatmap (relative error).
 HEATMAP_MAX = 0.5
@@ -237,10 +240,50 @@ def _fig_probes(result, data, out: Path) -> list[str]:
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper center", ncol=3, fontsize=9, bbox_to_anchor=(0.5, 0.02))
     states = result.volume["states"]
-    fig.suptitle(f"{result.scene}: {vol.probe_count} probes {tuple(vol.grid.resolution)}, "
+    fig.suptitle(f"{result.scene}: {vol.grid.describe()}, "
                  f"{states['relocated']} relocated, {states['invalid']} invalid (projections overlap)")
     _save(fig, out / "probes.png")
     return ["probes.png"]
+
+
+def _fig_levels(result, data, out: Path) -> list[str]:
+    """An adaptive volume's probes by octree level over the scene: top and front views."""
+    from .adaptive import AdaptiveGrid
+
+    grid = data.volume.grid
+    if not isinstance(grid, AdaptiveGrid):
+        return []
+    plt = _pyplot()
+    pos, level, scene = data.volume.positions(), grid.probe_level, data.scene
+    tri = scene.positions.astype(np.float64)[scene.indices]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.4))
+    cmap = plt.get_cmap("viridis", max(2, grid.level_count))
+    spacing = grid.level_spacing.max(axis=1)
+    for ax, (a, b), title in ((axes[0], (0, 2), "top view (x, z)"), (axes[1], (0, 1), "front view (x, y)")):
+        if scene.triangle_count <= 20000:
+            from matplotlib.collections import PolyCollection
+
+            ax.add_collection(PolyCollection(tri[:, :, [a, b]], facecolors="none", edgecolors="0.75", linewidths=0.4))
+        for lv in range(grid.level_count):
+            m = level == lv
+            if m.any():
+                ax.scatter(pos[m, a], pos[m, b], s=14 if m.sum() < 3000 else 3, color=cmap(lv), zorder=3,
+                           label=f"level {lv} ({spacing[lv]:.3g} m): {int(m.sum())}")
+        hang = np.zeros(grid.probe_count, bool)
+        hang[grid.hanging] = True
+        if hang.any():
+            ax.scatter(pos[hang, a], pos[hang, b], s=30, facecolors="none", edgecolors="tab:red", linewidths=0.6,
+                       zorder=4, label=f"stitched: {int(hang.sum())}")
+        ax.set_aspect("equal")
+        ax.set_xlabel("xyz"[a] + " (m)")
+        ax.set_ylabel("xyz"[b] + " (m)")
+        ax.set_title(title)
+        ax.autoscale_view()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=min(4, len(labels)), fontsize=9, bbox_to_anchor=(0.5, 0.02))
+    fig.suptitle(f"{result.scene}: {grid.describe()} (a probe's level: its finest leaf; projections overlap)")
+    _save(fig, out / "probe_levels.png")
+    return ["probe_levels.png"]
 
 
 def _fig_breakdown(result, out: Path) -> list[str]:
@@ -312,6 +355,25 @@ _NAMES = {
 }
 
 
+def _baseline_table(result) -> list[str]:
+    """An adaptive volume beside the uniform default grid at the same points."""
+    b = getattr(result, "baseline", None)
+    if not b:
+        return []
+    lines = ["", "### Adaptive layout against the uniform default grid", "",
+             f"The same query points and reference; the uniform default grid ({b['grid']}) baked with the same rays, "
+             f"bounces and order. This volume has {b['probe_ratio']:.2f}x its probes"
+             + ("" if b["median_ratio"] is None else f" and a {b['median_ratio']:.2f}x lower median error") + ".", "",
+             "| points | volume | count | median | mean | p95 | bias |", "|---|---|---:|---:|---:|---:|---:|"]
+    for kind in ("all", "surface", "free"):
+        for which, label in (("uniform", f"uniform, {b['probe_count']} probes"),
+                             ("volume", f"adaptive, {result.volume['probe_count']} probes")):
+            st = b[which][kind]
+            lines.append(f"| {kind} | {label} | {st.count} | {_pct(st.median)} | {_pct(st.mean)} | {_pct(st.p95)} | "
+                         f"{_pct(st.bias)} |")
+    return lines
+
+
 def _fit_table(result) -> list[str]:
     """The unfitted and fitted volume side by side at the same points (``validate --fit``)."""
     f = getattr(result, "fit", None)
@@ -339,9 +401,13 @@ def _markdown(result, files: list[str], command: str | None) -> str:
     if quick:
         lines += ["> **Quick run** (small sizes, for tests): the figures are noisy; run without `--quick` for "
                   "numbers to quote.", ""]
+    if g.get("layout") == "octree":
+        where = f"an adaptive octree ({vol.get('layout', 'adaptive')}), SH order {vol['order']}, "
+    else:
+        where = (f"a {tuple(g['resolution'])} grid, spacing {', '.join(f'{v:.4g}' for v in g['spacing'])} m, "
+                 f"SH order {vol['order']}, ")
     lines += [
-        f"Volume: {vol['probe_count']} probes on a {tuple(g['resolution'])} grid, spacing "
-        f"{', '.join(f'{v:.4g}' for v in g['spacing'])} m, SH order {vol['order']}, "
+        f"Volume: {vol['probe_count']} probes on {where}"
         f"{vol['rays_per_probe']} rays per probe, {vol['bounces']} bounces, layout "
         f"{result.settings['layout']} (when baked here); "
         f"{vol['states']['valid']} valid, {vol['states']['relocated']} relocated, {vol['states']['invalid']} invalid.",
@@ -422,6 +488,7 @@ def _markdown(result, files: list[str], command: str | None) -> str:
               "### By kind of point", "", _STATS_HEADER]
     for k, st in result.by_kind.items():
         lines.append(_stats_row(k, st))
+    lines += _baseline_table(result)
     lines += _fit_table(result)
     lines += ["", "### By distance to the nearest surface (in smallest probe spacings)", "", _STATS_HEADER]
     for b in result.by_distance:
@@ -505,6 +572,8 @@ def _markdown(result, files: list[str], command: str | None) -> str:
         "convergence.png": "Error against rays per probe (left) and probe spacing (right), with the noise floors.",
         "error_breakdown.png": "Error by distance to the nearest surface (left) and by SH encoding (right).",
         "probes.png": "Probe positions coloured by state over the scene's triangles (emitters in gold).",
+        "probe_levels.png": "The adaptive volume's probes coloured by the finest octree level they serve; red rings: "
+                            "stitched probes, which take their coarser neighbour's light so the blend has no seams.",
         "validity.png": "The render's view with every surface coloured by the probes it blends: green all valid, "
                         "yellow some relocated, red some invalid (shprobe.render validity mode).",
         "reference.png": "The reference render alone.",
@@ -542,7 +611,9 @@ def write_report(result, directory: str | os.PathLike, *, command: str | None = 
     files += _fig_convergence(result, out)
     files += _fig_breakdown(result, out)
     files += _fig_probes(result, data, out)
+    files += _fig_levels(result, data, out)
     order = ["error_heatmap.png", "scatter.png", "convergence.png", "error_breakdown.png", "probes.png",
+             "probe_levels.png",
              "validity.png", "reference.png", "probe.png"]
     shown = [f for f in order if f in files]
     _write_text(out / "metrics.json", result.to_json() + "\n")

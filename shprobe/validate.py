@@ -59,6 +59,7 @@ import numpy as np
 
 from . import conventions as cv
 from .errors import InvalidArgumentError
+from .adaptive import UNIFORM_DEFAULT_PROBES_LONGEST_AXIS, AdaptiveGrid, PlacementOptions
 from .grid import ProbeGrid, ProbeLayout
 from .volume import ProbeState, ProbeVolume
 
@@ -100,6 +101,11 @@ DISTANCE_RAYS = 64
 # --------------------------------------------------------------------------- settings
 
 
+#: The adaptive layout's name among ``ValidateSettings.layout``'s values.
+ADAPTIVE = "adaptive"
+LAYOUTS = (ADAPTIVE,) + tuple(m.value for m in ProbeLayout)
+
+
 def _check_positive_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise InvalidArgumentError(name, f"must be a positive integer, got {value!r}")
@@ -131,8 +137,16 @@ class ValidateSettings:
     scene's longest extent."""
     spacing: float | None = None
     """Probe spacing of the baked volume, metres (overrides ``spacing_fraction``)."""
-    layout: ProbeLayout = ProbeLayout.WALLS
-    """Probe layout of the baked volumes (:class:`~shprobe.grid.ProbeLayout`, or its value)."""
+    layout: str | None = None
+    """Probe layout of the baked volume: ``"adaptive"`` (:class:`~shprobe.adaptive.AdaptiveGrid`, with
+    ``placement``) or a uniform :class:`~shprobe.grid.ProbeLayout` value (``"walls"``, ``"centres"``);
+    None: adaptive, or walls when ``spacing`` is given (as ``shprobe bake``)."""
+    placement: PlacementOptions = field(default_factory=PlacementOptions)
+    """Options of the adaptive layout (None fields: derived from the scene)."""
+    compare_uniform: bool = True
+    """With an adaptive volume, also bake the uniform default grid (walls, ``spacing_fraction`` of the longest
+    extent / 8, what the adaptive default's probe budget is set against) with the same rays, bounces and order,
+    and measure it at the same points (``result.baseline``)."""
     rays: int = 1024
     """Rays per probe of the baked volume."""
     order: int = 2
@@ -208,11 +222,18 @@ class ValidateSettings:
             if not (math.isfinite(s) and s > 0.0):
                 raise InvalidArgumentError("spacing", f"must be a positive number of metres, got {self.spacing}")
             object.__setattr__(self, "spacing", s)
-        try:
-            object.__setattr__(self, "layout", ProbeLayout(self.layout))
-        except ValueError:
-            raise InvalidArgumentError(
-                "layout", f"must be one of {', '.join(m.value for m in ProbeLayout)}, got {self.layout!r}") from None
+        layout = self.layout
+        if layout is None:
+            layout = ProbeLayout.WALLS.value if self.spacing is not None else ADAPTIVE
+        if isinstance(layout, ProbeLayout):
+            layout = layout.value
+        if layout not in LAYOUTS:
+            raise InvalidArgumentError("layout", f"must be one of {', '.join(LAYOUTS)}, got {self.layout!r}")
+        if layout == ADAPTIVE and self.spacing is not None:
+            raise InvalidArgumentError("spacing", "sets a uniform grid: give layout walls or centres with it")
+        object.__setattr__(self, "layout", layout)
+        if not isinstance(self.placement, PlacementOptions):
+            raise InvalidArgumentError("placement", f"must be a PlacementOptions, got {type(self.placement).__name__}")
         rough = tuple(float(r) for r in self.roughness)
         if any(not 0.0 < r <= 1.0 for r in rough):
             raise InvalidArgumentError("roughness", f"values must lie in (0, 1], got {list(rough)}")
@@ -418,8 +439,12 @@ def nearest_surface_distance(prepared, points, *, rays: int = DISTANCE_RAYS, see
 
 
 def _nearest_probe_distance(volume: ProbeVolume, points: np.ndarray) -> np.ndarray:
-    """Distance ``[N]`` to the nearest probe (baked positions) among the 27 lattice neighbours."""
+    """Distance ``[N]`` to the nearest probe (baked positions; on a uniform grid among the 27 lattice neighbours)."""
     grid = volume.grid
+    if isinstance(grid, AdaptiveGrid):
+        from scipy.spatial import cKDTree
+
+        return cKDTree(volume.positions()).query(points)[0] if points.shape[0] else np.zeros(0)
     res = np.asarray(grid.resolution)
     positions = volume.positions()
     centre = np.clip(np.rint(grid.world_to_grid(points)).astype(np.int64), 0, res - 1)
@@ -545,13 +570,39 @@ def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.
 
 
 def default_grid(scene, *, spacing: float | None = None, spacing_fraction: float = 1.0 / 8.0,
-                 layout: ProbeLayout | str = ProbeLayout.WALLS) -> ProbeGrid:
-    """The grid :func:`validate` bakes: :meth:`ProbeGrid.fit` of the scene's bounds with
-    ``layout``, about ``spacing`` metres apart (default ``spacing_fraction`` of the scene's
-    longest extent)."""
+                 layout: ProbeLayout | str = ProbeLayout.WALLS,
+                 placement: PlacementOptions | None = None) -> ProbeGrid | AdaptiveGrid:
+    """The grid :func:`validate` bakes: for ``layout="adaptive"``, :meth:`AdaptiveGrid.fit` with
+    ``placement``; else :meth:`ProbeGrid.fit` of the scene's bounds with ``layout``, about ``spacing``
+    metres apart (default ``spacing_fraction`` of the scene's longest extent)."""
+    if layout == ADAPTIVE:
+        return AdaptiveGrid.fit(scene, placement)
     lo, hi = scene.bounds
     s = float(spacing) if spacing is not None else float(np.max(hi - lo)) * float(spacing_fraction)
     return ProbeGrid.fit(scene, spacing=s, layout=layout)
+
+
+def uniform_baseline(scene, volume: ProbeVolume, query: "QueryPoints", e_ref, e_ref_se, s: "ValidateSettings",
+                     rays: int, bounces: int, device) -> dict:
+    """The uniform default grid (``shprobe bake --layout walls``: the longest extent / 8) baked like ``volume``
+    and measured at the same points: ``{grid, probe_count, uniform, volume, median_ratio, probe_ratio}``,
+    ``uniform`` and ``volume`` each ``{all, surface, free}`` luminance :class:`ErrorStats`."""
+    from .query import irradiance
+
+    grid = default_grid(scene, spacing_fraction=1.0 / UNIFORM_DEFAULT_PROBES_LONGEST_AXIS, layout=ProbeLayout.WALLS)
+    uniform = _bake(scene, grid, rays=rays, order=volume.order, bounces=bounces, seed=s.seed, device=device)
+    means = _means(e_ref)
+    lum_r, lum_se = cv.luminance(e_ref), luminance_stderr(e_ref_se)
+    out = {"grid": grid.describe(), "probe_count": grid.probe_count}
+    for name, v in (("uniform", uniform), ("volume", volume)):
+        lum_p = cv.luminance(np.asarray(irradiance(v, query.points, query.normals, device=device), np.float64))
+        out[name] = {kind: error_stats(lum_p[m], lum_r[m], lum_se[m], eps=s.eps, mean_ref=means[0])
+                     for kind, m in (("all", np.ones(query.count, bool)), ("surface", query.on_surface),
+                                     ("free", ~query.on_surface))}
+    adaptive_median = out["volume"]["all"].median
+    out["median_ratio"] = out["uniform"]["all"].median / adaptive_median if adaptive_median > 0 else None
+    out["probe_ratio"] = volume.probe_count / grid.probe_count
+    return out
 
 
 def _bake(scene, grid: ProbeGrid, *, rays: int, order: int, bounces: int, seed: int, device) -> ProbeVolume:
@@ -761,6 +812,8 @@ class ValidationResult:
     warnings: list = field(default_factory=list)
     failures: list = field(default_factory=list)
     """``{study, error}`` of each optional study that raised (its result is then None)."""
+    baseline: dict | None = None
+    """An adaptive volume against the uniform default grid at the same points (:func:`uniform_baseline`)."""
     fit: dict | None = None
     """With ``settings.fit``: ``{"unfitted", "fitted"}``, each ``{"all", "surface", "free"}`` luminance
     :class:`ErrorStats` at the same query points, plus the fit's samples, iterations and seconds."""
@@ -993,6 +1046,7 @@ def _volume_summary(volume: ProbeVolume) -> dict:
     states = np.bincount(volume.state, minlength=3)
     return {
         "grid": volume.grid.to_dict(),
+        "layout": volume.grid.describe(),
         "probe_count": volume.probe_count,
         "order": volume.order,
         "rays_per_probe": int(volume.sample_count.max()) if volume.probe_count else 0,
@@ -1085,7 +1139,8 @@ def validate(
         base_bounces = int(volume.settings.get("bounces", s.bounces))
     else:
         say("bake")
-        grid = default_grid(scene, spacing=s.spacing, spacing_fraction=s.spacing_fraction, layout=s.layout)
+        grid = default_grid(scene, spacing=s.spacing, spacing_fraction=s.spacing_fraction, layout=s.layout,
+                            placement=s.placement)
         volume = _bake(scene, grid, rays=s.rays, order=s.order, bounces=s.bounces, seed=s.seed, device=device)
         base_rays, base_bounces = s.rays, s.bounces
         lap("bake")
@@ -1108,6 +1163,11 @@ def validate(
     e_probe = np.asarray(irradiance(volume, query.points, query.normals, device=device), np.float64)
     bake_se = bake_irradiance_stderr(volume, query.points, query.normals)
     lap("query")
+    baseline = None
+    if s.compare_uniform and isinstance(volume.grid, AdaptiveGrid):
+        say("uniform baseline")
+        baseline = uniform_baseline(scene, volume, query, e_ref, e_ref_se, s, base_rays, base_bounces, device)
+        lap("uniform_baseline")
     fit_study, fitted = None, None
     if s.fit:
         say("fit")
@@ -1223,6 +1283,9 @@ def validate(
 
     glossy = attempt("glossy", lambda: _glossy_study(prepared, volume, query, s, study_rng(2), device)) if s.glossy else None
 
+    # the spacing study bakes uniform grids: the validated layout when uniform, else walls
+    uniform_layout = ProbeLayout.WALLS if s.layout == ADAPTIVE else s.layout
+
     def convergence_study() -> dict:
         out = {"rays": [], "spacing": []}
         order = volume.order
@@ -1234,7 +1297,7 @@ def validate(
         lo, hi = scene.bounds
         longest = float(np.max(hi - lo))
         for frac in s.convergence_spacing:
-            g = default_grid(scene, spacing=frac * longest, layout=s.layout)
+            g = default_grid(scene, spacing=frac * longest, layout=uniform_layout)
             v = volume if g == volume.grid else _bake(scene, g, rays=base_rays, order=order, bounces=base_bounces,
                                                       seed=s.seed, device=device)
             st, brms = _stats_for(v, query, e_ref, e_ref_se, s, device)
@@ -1281,7 +1344,7 @@ def validate(
 
     images = attempt("images", image_study) if s.images else None
 
-    checks = _checks(scene, volume, total, leak, glossy, base_rays)
+    checks = _checks(scene, volume, total, leak, glossy, base_rays, baseline)
     result = ValidationResult(
         scene=_scene_name(scene),
         scene_fingerprint=fingerprint,
@@ -1306,6 +1369,7 @@ def validate(
         warnings=notes,
         failures=failures,
         fit=fit_study,
+        baseline=baseline,
     )
     result.data = ValidationData(scene=scene, volume=volume, query=query, e_ref=e_ref, e_ref_stderr=e_ref_se,
                                  e_probe=e_probe, bake_stderr=bake_se, **renders)
@@ -1320,10 +1384,14 @@ def validate(
     return result
 
 
-def _checks(scene, volume: ProbeVolume, total: ChannelStats, leak, glossy, rays: int) -> list:
+def _checks(scene, volume: ProbeVolume, total: ChannelStats, leak, glossy, rays: int, baseline=None) -> list:
     lo, hi = scene.bounds
-    frac = float(np.max(volume.grid.spacing)) / float(np.max(hi - lo))
-    bake = f"{_scene_name(scene)}, spacing 1/{1.0 / frac:.3g} of the scene, {rays} rays per probe, order {volume.order}"
+    if isinstance(volume.grid, AdaptiveGrid):
+        bake = f"{_scene_name(scene)}, {volume.grid.describe()}, {rays} rays per probe, order {volume.order}"
+    else:
+        frac = float(np.max(volume.grid.spacing)) / float(np.max(hi - lo))
+        bake = (f"{_scene_name(scene)}, spacing 1/{1.0 / frac:.3g} of the scene, {rays} rays per probe, "
+                f"order {volume.order}")
     target = "target set for cornell_box, spacing 1/8, 1024 rays; here: " + bake
     out = [
         Check("irradiance median relative error", total.luminance.median, 0.05,
@@ -1339,4 +1407,11 @@ def _checks(scene, volume: ProbeVolume, total: ChannelStats, leak, glossy, rays:
                 st = row["stats"]
                 out.append(Check(f"glossy mean relative error, roughness {row['roughness']:g}, {row['model']}",
                                  st.mean, 0.10, bool(st.mean <= 0.10), "roughness >= 0.5; here: " + bake))
+    if baseline is not None and baseline["median_ratio"] is not None:
+        # as a share: the adaptive median over the uniform default's, at most 1/2 at no more than twice its probes
+        share = 1.0 / baseline["median_ratio"]
+        out.append(Check("adaptive median error as a share of the uniform default grid's", share, 0.5,
+                         bool(share <= 0.5 and baseline["probe_ratio"] <= 2.0),
+                         f"adaptive layout, at most 2x the uniform default's {baseline['probe_count']} probes "
+                         f"(here {baseline['probe_ratio']:.2f}x); here: " + bake))
     return out

@@ -51,14 +51,15 @@ import numpy as np
 from . import conventions as cv
 from ._io import atomic_path
 from .errors import InvalidArgumentError, VolumeFormatError
+from .adaptive import AdaptiveGrid, grid_from_dict
 from .grid import ProbeGrid
 
 __all__ = ["ProbeState", "ProbeVolume", "FORMAT_NAME", "FORMAT_VERSION", "VISIBILITY_ORDER"]
 
 FORMAT_NAME = "shprobe.probe_volume"
-FORMAT_VERSION = 2
-#: Format versions :meth:`ProbeVolume.load` reads (1: no visibility maps).
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+#: Format versions :meth:`ProbeVolume.load` reads (1: no visibility maps; 2: uniform grids only).
+READABLE_VERSIONS = (1, 2, 3)
 #: SH order of the stored hit-distance moments.
 VISIBILITY_ORDER = 1
 
@@ -70,6 +71,10 @@ CONVENTIONS = {
     "coefficient_frame": "the grid's frame: world direction w is looked up as grid.rotation.T @ w",
     "probe_order": "x fastest: index = i + nx * (j + ny * k)",
 }
+
+
+#: The probe order of an adaptive grid's volume (:mod:`shprobe.adaptive`).
+OCTREE_PROBE_ORDER = "by finest-lattice coordinates (i, j, k) of the octree, x fastest"
 
 
 class ProbeState(enum.IntEnum):
@@ -162,7 +167,7 @@ def _take(p: Path, arrays: dict, name: str, shape: tuple, kind: str) -> np.ndarr
 class ProbeVolume:
     """A baked SH probe volume (field shapes in the module docstring)."""
 
-    grid: ProbeGrid
+    grid: ProbeGrid | AdaptiveGrid
     order: int
     coefficients: np.ndarray
     """``[probe_count, coeff_count, 3]`` float32 radiance SH, volume frame."""
@@ -280,7 +285,8 @@ class ProbeVolume:
         return {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
-            "conventions": CONVENTIONS,
+            "conventions": {**CONVENTIONS, **({"probe_order": OCTREE_PROBE_ORDER}
+                                              if isinstance(self.grid, AdaptiveGrid) else {})},
             "versions": _versions(),
             "grid": self.grid.to_dict(),
             "order": self.order,
@@ -331,7 +337,9 @@ class ProbeVolume:
         p = Path(path)
         arrays, meta = read_npz(p, expect_format=FORMAT_NAME, expect_version=READABLE_VERSIONS)
         try:
-            grid = ProbeGrid.from_dict(meta["grid"])
+            grid = grid_from_dict(meta["grid"])
+            if meta["format_version"] < 3 and not isinstance(grid, ProbeGrid):
+                raise ValueError("an adaptive grid in a file older than format version 3")
             order = int(meta["order"])
             vis = meta["visibility"]
             max_distance = float(vis["max_distance"])

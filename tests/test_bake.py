@@ -471,7 +471,8 @@ def test_cli_resume_continues_an_interrupted_bake(tmp_path, capsys, cornell):
     args = ["bake", "cornell_box", "--resolution", "3", "2", "2", "--rays", "128", "--bounces", "2", "--order", "1",
             "--seed", "4", "--no-progress", "-o", str(out), "--resume"]
     assert main(args) == 0
-    (summary,) = capsys.readouterr().out.strip().splitlines()
+    placed, summary = capsys.readouterr().out.strip().splitlines()
+    assert placed == "grid: uniform: 12 probes (3 x 2 x 2) " + placed.split(") ", 1)[1]
     assert summary.startswith(f"wrote {out}: 12 probes") and " M rays/s, " in summary
     assert_identical(ProbeVolume.load(out), bake(cornell, grid, **opts))
 

@@ -14,10 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
+from shprobe.adaptive import UNIFORM_DEFAULT_PROBES_LONGEST_AXIS
 from shprobe.grid import ProbeLayout
 
-#: Probes along the longest axis of the scene when neither --spacing nor --resolution is given.
-DEFAULT_PROBES_LONGEST_AXIS = 8
+#: Probes along the longest axis of the scene for ``--layout walls|centres`` without --spacing or --resolution.
+DEFAULT_PROBES_LONGEST_AXIS = UNIFORM_DEFAULT_PROBES_LONGEST_AXIS
+#: ``--layout`` choices: the adaptive octree (the default without --spacing/--resolution) or a uniform grid.
+LAYOUTS = ["adaptive"] + [m.value for m in ProbeLayout]
 
 
 def register(subparsers) -> None:
@@ -33,9 +36,17 @@ def register(subparsers) -> None:
     grid.add_argument("--resolution", type=int, nargs=3, metavar=("X", "Y", "Z"), help="probe count per axis")
     p.add_argument("--margin", type=float, default=0.0, metavar="M",
                    help="grow (or, negative, shrink) the scene bounds by M metres before fitting (default 0)")
-    p.add_argument("--layout", choices=[m.value for m in ProbeLayout], default=ProbeLayout.WALLS.value,
-                   help="outer probes just inside the walls (default: surfaces near the walls are "
-                   "interpolated, not extrapolated) or probes at the cell centres of the bounds")
+    p.add_argument("--layout", choices=LAYOUTS, default=None,
+                   help="adaptive: an octree of probes, dense near geometry and sparse in open space (the default "
+                   "without --spacing/--resolution); walls: a uniform grid with its outer probes just inside the "
+                   "bounds (the default with them); centres: a uniform grid with probes at the cell centres")
+    adaptive = p.add_argument_group("adaptive layout (defaults derived from the scene, printed with the summary)")
+    adaptive.add_argument("--max-spacing", type=float, default=None, metavar="S",
+                          help="probe spacing in open space, metres (default: 1/4 of the longest extent)")
+    adaptive.add_argument("--min-spacing", type=float, default=None, metavar="S",
+                          help="smallest probe spacing, near geometry, metres (default: max spacing / 8)")
+    adaptive.add_argument("--probe-budget", type=int, default=None, metavar="N",
+                          help="most probes (default: twice the uniform default grid's probe count)")
     p.add_argument("--rays", type=int, default=256, metavar="N", help="ray budget per probe (default 256)")
     p.add_argument("--rays-per-pass", type=int, default=None, metavar="N",
                    help="rays per probe per pass (default: --rays / 8, at most 64)")
@@ -63,11 +74,39 @@ def checkpoint_dir(output) -> Path:
     return out.with_name(out.name + ".partial")
 
 
+def placed_grid(scene, args):
+    """The grid ``--layout`` and its options ask for (see :data:`LAYOUTS`)."""
+    from shprobe.adaptive import AdaptiveGrid, PlacementOptions
+    from shprobe.errors import InvalidArgumentError
+    from shprobe.grid import ProbeGrid
+
+    uniform_args = args.spacing is not None or args.resolution is not None
+    layout = args.layout or (ProbeLayout.WALLS.value if uniform_args else "adaptive")
+    adaptive_args = [f"--{k.replace('_', '-')}" for k in ("max_spacing", "min_spacing", "probe_budget")
+                     if getattr(args, k) is not None]
+    if layout == "adaptive":
+        if uniform_args:
+            raise InvalidArgumentError("--layout", "adaptive places its own probes: give --max-spacing, "
+                                       "--min-spacing or --probe-budget instead of --spacing/--resolution")
+        return AdaptiveGrid.fit(scene, PlacementOptions(max_spacing=args.max_spacing, min_spacing=args.min_spacing,
+                                                        probe_budget=args.probe_budget, margin=args.margin))
+    if adaptive_args:
+        raise InvalidArgumentError(adaptive_args[0], f"applies to --layout adaptive, not {layout}")
+    if args.spacing is not None:
+        return ProbeGrid.fit(scene, spacing=args.spacing, margin=args.margin, layout=layout)
+    if args.resolution is not None:
+        return ProbeGrid.fit(scene, resolution=tuple(args.resolution), margin=args.margin, layout=layout)
+    lo, hi = scene.bounds
+    longest = float(np.max(hi - lo + 2.0 * args.margin))
+    if not longest > 0.0:
+        raise InvalidArgumentError("margin", "leaves an empty box")
+    return ProbeGrid.fit(scene, spacing=longest / DEFAULT_PROBES_LONGEST_AXIS, margin=args.margin, layout=layout)
+
+
 def run(args) -> int:
     from shprobe._arrays import cpu_thread_count, resolve_device
     from shprobe.bake import BakeSettings, bake
     from shprobe.errors import InvalidArgumentError
-    from shprobe.grid import ProbeGrid
     from shprobe.scenes import resolve
 
     device = resolve_device(args.device)  # a missing device fails before anything starts
@@ -76,17 +115,8 @@ def run(args) -> int:
         scene = resolve(args.scene)
     for w in caught:
         print(f"warning: {w.message}")
-    if args.spacing is not None:
-        grid = ProbeGrid.fit(scene, spacing=args.spacing, margin=args.margin, layout=args.layout)
-    elif args.resolution is not None:
-        grid = ProbeGrid.fit(scene, resolution=tuple(args.resolution), margin=args.margin, layout=args.layout)
-    else:
-        lo, hi = scene.bounds
-        longest = float(np.max(hi - lo + 2.0 * args.margin))
-        if not longest > 0.0:
-            raise InvalidArgumentError("margin", "leaves an empty box")
-        grid = ProbeGrid.fit(scene, spacing=longest / DEFAULT_PROBES_LONGEST_AXIS, margin=args.margin,
-                               layout=args.layout)
+    grid = placed_grid(scene, args)
+    print(f"grid: {grid.describe()}")
     # settings are checked before the progress bar starts, so an error stays one line
     maps = {} if args.visibility_map is None else {"visibility_map_size": args.visibility_map}
     BakeSettings(rays_per_probe=args.rays, rays_per_pass=args.rays_per_pass, bounces=args.bounces,
@@ -162,7 +192,7 @@ def run(args) -> int:
     tracing_s = max(meta["bake_seconds_this_run"] - load_s, 1e-9)
     compiled = f" ({load_s:.1f} s of it compiling kernels)" if load_s >= 0.5 else ""  # a warm cache loads in ms
     print(
-        f"wrote {path}: {volume.probe_count} probes {grid.resolution}, order {volume.order}, "
+        f"wrote {path}: {volume.probe_count} probes, order {volume.order}, "
         f"{int(volume.sample_count.max())} rays/probe, {states[1]} relocated, {states[2]} invalid (dilated); "
         f"{meta['segments_traced'] / tracing_s / 1e6:.2f} M rays/s, {seconds:.1f} s{compiled}"
     )

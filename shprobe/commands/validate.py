@@ -31,9 +31,16 @@ def register(subparsers) -> None:
     bake.add_argument("--rays", type=int, metavar="N", help="rays per probe (default 1024)")
     bake.add_argument("--order", type=int, metavar="L", help="SH order (default 2)")
     bake.add_argument("--bounces", type=int, metavar="B", help="diffuse bounces of the bakes (default 16)")
-    bake.add_argument("--layout", choices=[m.value for m in ProbeLayout], default=None,
-                      help="outer probes just inside the walls (default, as `shprobe bake`) or probes at the "
-                      "cell centres of the scene bounds")
+    bake.add_argument("--layout", choices=["adaptive"] + [m.value for m in ProbeLayout], default=None,
+                      help="adaptive octree (the default without --spacing, as `shprobe bake`; the uniform default "
+                      "grid is baked beside it for comparison), or a uniform grid: walls (the default with "
+                      "--spacing) or centres")
+    bake.add_argument("--probe-budget", type=int, metavar="N",
+                      help="adaptive layout: most probes (default: twice the uniform default grid's)")
+    bake.add_argument("--max-spacing", type=float, metavar="S",
+                      help="adaptive layout: probe spacing in open space, metres (default: 1/4 of the longest extent)")
+    bake.add_argument("--min-spacing", type=float, metavar="S",
+                      help="adaptive layout: smallest probe spacing, metres (default: max spacing / 8)")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of points, reference and bakes (default 0)")
     p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device of bakes and queries (default cpu)")
     p.add_argument("--points", type=int, metavar="N", help="query points (default 4000; --quick 400)")
@@ -83,7 +90,8 @@ def run(args) -> int:
     if args.bounces is not None and args.bounces < 0:
         raise InvalidArgumentError("--bounces", f"must be a non-negative integer, got {args.bounces}")
     if args.volume is not None:
-        given = [f"--{k}" for k in ("spacing", "rays", "order", "bounces", "layout") if getattr(args, k) is not None]
+        given = [f"--{k.replace('_', '-')}" for k in ("spacing", "rays", "order", "bounces", "layout", "probe_budget",
+                                                       "max_spacing", "min_spacing") if getattr(args, k) is not None]
         if given:
             raise InvalidArgumentError(given[0], "sets the bake, which --volume replaces; give one or the other")
     device = resolve_device(args.device)
@@ -106,6 +114,13 @@ def run(args) -> int:
                        ("order", args.order), ("bounces", args.bounces), ("layout", args.layout)):
         if value is not None:
             overrides[key] = value
+    placement = {k: getattr(args, k) for k in ("probe_budget", "max_spacing", "min_spacing") if getattr(args, k) is not None}
+    if placement:
+        from shprobe.adaptive import PlacementOptions
+
+        if args.layout not in (None, "adaptive") or args.spacing is not None:
+            raise InvalidArgumentError(f"--{next(iter(placement)).replace('_', '-')}", "applies to the adaptive layout")
+        overrides["placement"] = PlacementOptions(**placement)
     settings = ValidateSettings.quick(**overrides) if args.quick else ValidateSettings(**overrides)
 
     t0 = time.perf_counter()
@@ -128,6 +143,12 @@ def run(args) -> int:
           f"(reference noise alone {lum.noise_mean_abs:.1%})")
     if result.leak is not None:
         print(f"leak into the dark room: {result.leak['leak']:.2%} of the lit room's irradiance")
+    if result.baseline is not None:
+        b = result.baseline
+        ratio = "" if b["median_ratio"] is None else f": {b['median_ratio']:.2f}x lower"
+        print(f"against the uniform default grid ({b['probe_count']} probes): median {b['uniform']['all'].median:.1%}, "
+              f"this volume ({result.volume['probe_count']} probes, {b['probe_ratio']:.2f}x) "
+              f"{b['volume']['all'].median:.1%}{ratio}")
     if result.fit is not None:
         _print_fit(result.fit)
     if args.quick and result.checks:

@@ -1,0 +1,625 @@
+"""Adaptive probe placement: an octree of cells, refined where the geometry is.
+
+An :class:`AdaptiveGrid` lays probes at the corners of the leaf cells of a balanced octree
+over the scene's box, dense near surfaces and sparse in open space, in the spirit of
+Unity's Adaptive Probe Volumes and Unreal's volumetric lightmaps (bricks on an octree of
+cells) and of Greger et al.'s irradiance volumes ("The Irradiance Volume", IEEE CG&A 18(2),
+1998: an octree subdivided near geometry, probes at its cells' corners).
+
+Layout
+------
+* **Levels.** The box (the scene's bounds in the grid's frame, less :data:`~shprobe.grid.WALL_INSET`
+  of the finest spacing on every face, as the uniform ``walls`` layout does) is cut into
+  ``ceil(extent / max_spacing)`` root cells per axis (level 0). Each finer level halves
+  every axis longer than 3/4 of the cell's longest axis (cells stay close to cubes in flat
+  scenes), down to the finest level whose cells are no smaller than ``min_spacing``. All
+  levels are subdivisions of one **finest lattice** of ``lattice`` cells of ``spacing``
+  metres: a level-``l`` cell spans ``level_scale[l]`` finest cells per axis.
+* **Leaves.** A cell is split into its children while geometry lies in it or within one
+  finest cell of it, coarsest levels first and, within a level, the cells holding the most
+  surface area first, until the next split would pass the probe budget. The tree is kept
+  **2:1 balanced**: leaves that touch (faces, edges or corners) differ by at most one level.
+* **Probes** sit at the leaves' corners; a corner shared by several leaves is one probe.
+  Probe order: by finest-lattice coordinates, x fastest.
+* **Hanging probes.** A corner of a fine leaf that lies on the face or edge of a coarser
+  neighbour, but is not one of its corners, is *hanging* (the finite-element term). Its
+  coefficients are not its own: :meth:`AdaptiveGrid.stitch` sets them to the coarser leaf's
+  trilinear interpolation at that point, so plain trilinear blending is continuous across
+  every level boundary (Unreal stitches its detail bricks to their parents the same way).
+  Hanging probes are still traced: their hit-distance maps and validity are their own.
+* **Lookup.** Every finest cell holds the index of the leaf that covers it (the
+  indirection grid), and every leaf its origin, size and eight corner probes, so a query
+  finds its leaf with one read and blends its eight corners as a uniform grid blends a
+  cell's (:mod:`shprobe.kernels.interpolate`).
+
+Defaults (:func:`resolve_placement`) scale with the scene: ``max_spacing`` is a quarter of
+the longest extent (twice the uniform default's spacing), ``min_spacing`` an eighth of that
+(four levels), and the probe budget twice the probe count of the uniform default grid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .errors import InvalidArgumentError
+from .grid import WALL_INSET, ProbeGrid, _rotation, _vec3
+
+__all__ = ["AdaptiveGrid", "PlacementOptions", "resolve_placement", "UNIFORM_DEFAULT_PROBES_LONGEST_AXIS",
+           "MAX_LEVELS", "grid_from_dict"]
+
+#: Probes along the longest axis of the uniform default grid (``shprobe bake --layout walls`` without a spacing).
+UNIFORM_DEFAULT_PROBES_LONGEST_AXIS = 8
+#: Most levels of an adaptive grid (the finest spacing is then at least ``max_spacing / 2**(MAX_LEVELS - 1)``).
+MAX_LEVELS = 6
+#: Most cells of the finest lattice (the indirection grid holds one int32 each).
+MAX_LOOKUP_CELLS = 1 << 24
+#: An axis is halved at the next level when it is longer than this fraction of the cell's longest axis.
+HALVE_FRACTION = 0.75
+#: A level is added while its longest spacing is at least this fraction of ``min_spacing``.
+LEVEL_SLACK = 0.9
+#: Refinement ends after this many splits in a row were skipped for the budget.
+MAX_SKIPPED = 64
+#: Most surface samples taken to find the cells that hold geometry.
+MAX_SURFACE_SAMPLES = 1 << 22
+
+#: The 8 corner offsets of a cell, corner ``c`` at ``(c & 1, (c >> 1) & 1, (c >> 2) & 1)`` (as the uniform blend).
+CORNER_OFFSETS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], dtype=np.int64)
+
+
+def _check_optional_positive(name: str, value) -> float | None:
+    if value is None:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError(name, f"must be a number of metres, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise InvalidArgumentError(name, f"must be a positive number of metres, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class PlacementOptions:
+    """How :meth:`AdaptiveGrid.fit` places probes (None: derived from the scene, :func:`resolve_placement`)."""
+
+    max_spacing: float | None = None
+    """Probe spacing of the coarsest level (open space), metres; None: a quarter of the scene's longest extent."""
+    min_spacing: float | None = None
+    """Smallest probe spacing (near geometry), metres; None: ``max_spacing / 8`` (four levels)."""
+    probe_budget: int | None = None
+    """Most probes; None: twice the probe count of the uniform default grid (longest extent / 8, walls layout)."""
+    margin: float = 0.0
+    """Grows (negative: shrinks) the scene's bounds on every side before placing, metres."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "max_spacing", _check_optional_positive("max_spacing", self.max_spacing))
+        object.__setattr__(self, "min_spacing", _check_optional_positive("min_spacing", self.min_spacing))
+        if self.max_spacing is not None and self.min_spacing is not None and self.min_spacing > self.max_spacing:
+            raise InvalidArgumentError("min_spacing", f"must not exceed max_spacing ({self.min_spacing} > {self.max_spacing})")
+        b = self.probe_budget
+        if b is not None:
+            if isinstance(b, bool) or not isinstance(b, (int, np.integer)) or b < 8:
+                raise InvalidArgumentError("probe_budget", f"must be an integer of at least 8 probes, got {b!r}")
+            object.__setattr__(self, "probe_budget", int(b))
+        try:
+            m = float(self.margin)
+        except (TypeError, ValueError):
+            raise InvalidArgumentError("margin", f"must be a number of metres, got {self.margin!r}") from None
+        if not math.isfinite(m):
+            raise InvalidArgumentError("margin", f"must be finite, got {self.margin!r}")
+        object.__setattr__(self, "margin", m)
+
+    def to_dict(self) -> dict:
+        return {"max_spacing": self.max_spacing, "min_spacing": self.min_spacing, "probe_budget": self.probe_budget,
+                "margin": self.margin}
+
+
+def _box(scene_or_bounds, rotation: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` of the scene's vertices (or given bounds) in the grid's frame, grown by ``margin``."""
+    if isinstance(scene_or_bounds, (tuple, list)) and len(scene_or_bounds) == 2:
+        lo, hi = _vec3("bounds", scene_or_bounds[0]), _vec3("bounds", scene_or_bounds[1])
+        pts = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    else:
+        pts = np.asarray(getattr(scene_or_bounds, "positions", None), dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[0] == 0:
+            raise InvalidArgumentError("scene", "has no vertices to place probes in; pass bounds=(lo, hi) instead")
+    local = pts @ rotation
+    lo, hi = local.min(axis=0) - margin, local.max(axis=0) + margin
+    if np.any(hi - lo <= 0.0):
+        raise InvalidArgumentError("margin", f"leaves an empty box (extent {(hi - lo).tolist()})")
+    return lo, hi
+
+
+def resolve_placement(scene_or_bounds, options: PlacementOptions | None = None, *, rotation=None) -> PlacementOptions:
+    """``options`` with every None filled in from the scene's box (see :class:`PlacementOptions`)."""
+    opts = options if options is not None else PlacementOptions()
+    if not isinstance(opts, PlacementOptions):
+        raise InvalidArgumentError("options", f"must be a PlacementOptions, got {type(opts).__name__}")
+    rot = _rotation(rotation)
+    lo, hi = _box(scene_or_bounds, rot, opts.margin)
+    longest = float(np.max(hi - lo))
+    max_spacing = opts.max_spacing if opts.max_spacing is not None else longest / 4.0
+    min_spacing = opts.min_spacing if opts.min_spacing is not None else max_spacing / 8.0
+    min_spacing = min(min_spacing, max_spacing)
+    budget = opts.probe_budget
+    if budget is None:
+        uniform = ProbeGrid.fit((tuple(lo), tuple(hi)), spacing=longest / UNIFORM_DEFAULT_PROBES_LONGEST_AXIS)
+        budget = 2 * uniform.probe_count
+    return replace(opts, max_spacing=max_spacing, min_spacing=min_spacing, probe_budget=int(budget))
+
+
+# --------------------------------------------------------------------------- levels and geometry
+
+
+def _level_scales(root_spacing: np.ndarray, min_spacing: float) -> np.ndarray:
+    """``[L, 3]`` finest cells per cell of each level (level 0 the root, the last all ones)."""
+    factors = []
+    s = root_spacing.astype(np.float64).copy()
+    while len(factors) < MAX_LEVELS - 1:
+        r = np.where(s > HALVE_FRACTION * s.max(), 2, 1)
+        nxt = s / r
+        if nxt.max() < LEVEL_SLACK * min_spacing:  # slack: the wall inset shrinks the box a little
+            break
+        factors.append(r)
+        s = nxt
+    scales = [np.ones(3, dtype=np.int64)]
+    for r in reversed(factors):
+        scales.append(scales[-1] * r)
+    return np.array(scales[::-1], dtype=np.int64)
+
+
+def _surface_area_grid(scene, rotation: np.ndarray, lo: np.ndarray, spacing: np.ndarray,
+                       lattice: np.ndarray) -> np.ndarray:
+    """Surface area (m^2) per finest cell ``[nz, ny, nx]``, from samples on a barycentric lattice of each
+    triangle no coarser than half a finest cell (so every cell a triangle crosses receives some)."""
+    area = np.zeros(tuple(int(v) for v in lattice[::-1]), dtype=np.float64)
+    positions = np.asarray(getattr(scene, "positions", np.zeros((0, 3))), dtype=np.float64)
+    indices = np.asarray(getattr(scene, "indices", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    if indices.shape[0] == 0 or bool(getattr(scene, "metadata", {}).get("sky_only", False)):
+        return area
+    tri = (positions @ rotation)[indices]  # [T, 3, 3] in the grid's frame
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    tri_area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    longest = np.max(np.linalg.norm(np.stack([e1, e2, tri[:, 2] - tri[:, 1]], axis=1), axis=2), axis=1)
+    step = 0.5 * float(spacing.min())
+    k = np.clip(np.ceil(longest / step), 1, 256).astype(np.int64)
+    while int(((k + 1) * (k + 2) // 2).sum()) > MAX_SURFACE_SAMPLES and k.max() > 1:
+        k = np.maximum(1, k // 2)  # coarser sampling on huge scenes: big cells still see their triangles
+    for kv in np.unique(k):
+        sel = np.nonzero(k == kv)[0]
+        i, j = np.meshgrid(np.arange(kv + 1), np.arange(kv + 1), indexing="ij")
+        keep = (i + j) <= kv
+        u, v = (i[keep] / kv)[None, :, None], (j[keep] / kv)[None, :, None]  # [1, S, 1]
+        for lo_t in range(0, sel.size, max(1, (1 << 20) // u.shape[1])):
+            part = sel[lo_t:lo_t + max(1, (1 << 20) // u.shape[1])]
+            t = tri[part]
+            pts = t[:, None, 0] + u * (t[:, None, 1] - t[:, None, 0]) + v * (t[:, None, 2] - t[:, None, 0])
+            cell = np.clip(np.floor((pts.reshape(-1, 3) - lo) / spacing), 0, lattice - 1).astype(np.int64)
+            weight = np.repeat(tri_area[part] / u.shape[1], u.shape[1])
+            np.add.at(area, (cell[:, 2], cell[:, 1], cell[:, 0]), weight)
+    return area
+
+
+def _block_sums(values: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Sums of ``values [nz, ny, nx]`` over blocks of ``scale`` (x, y, z) finest cells."""
+    nz, ny, nx = values.shape
+    sx, sy, sz = (int(v) for v in scale)
+    return values.reshape(nz // sz, sz, ny // sy, sy, nx // sx, sx).sum(axis=(1, 3, 5))
+
+
+def _grown(area: np.ndarray) -> np.ndarray:
+    """``[nz, ny, nx]`` bool: geometry in the finest cell or in one of its 26 neighbours."""
+    from scipy.ndimage import maximum_filter
+
+    return maximum_filter(area > 0.0, size=3, mode="constant", cval=False)
+
+
+# --------------------------------------------------------------------------- refinement
+
+
+class _Octree:
+    """Leaves of a balanced octree over a finest lattice, refined under a probe budget."""
+
+    def __init__(self, root_resolution: np.ndarray, scales: np.ndarray):
+        self.scales = scales
+        self.lattice = root_resolution * scales[0]
+        self.leaf_of = np.full(tuple(int(v) for v in self.lattice[::-1]), -1, dtype=np.int64)
+        self.corners = np.zeros(tuple(int(v) + 1 for v in self.lattice[::-1]), dtype=bool)
+        self.level: list[int] = []
+        self.origin: list[np.ndarray] = []
+        self.alive: list[bool] = []
+        r = root_resolution
+        for k in range(int(np.prod(r))):
+            c = np.array([k % r[0], (k // r[0]) % r[1], k // (r[0] * r[1])], dtype=np.int64)
+            self._add(0, c * scales[0])
+
+    @property
+    def probe_count(self) -> int:
+        return int(self.corners.sum())
+
+    def _box(self, leaf: int) -> tuple[np.ndarray, np.ndarray]:
+        lo = self.origin[leaf]
+        return lo, lo + self.scales[self.level[leaf]]
+
+    def _add(self, level: int, origin: np.ndarray) -> None:
+        leaf = len(self.level)
+        self.level.append(level)
+        self.origin.append(origin)
+        self.alive.append(True)
+        lo, hi = origin, origin + self.scales[level]
+        self.leaf_of[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]] = leaf
+        for off in CORNER_OFFSETS:
+            x, y, z = np.where(off == 1, hi, lo)
+            self.corners[z, y, x] = True
+
+    def neighbours(self, leaf: int) -> np.ndarray:
+        """Leaves touching ``leaf`` (faces, edges or corners), in index order."""
+        lo, hi = self._box(leaf)
+        a, b = np.maximum(lo - 1, 0), np.minimum(hi + 1, self.lattice)
+        found = np.unique(self.leaf_of[a[2]:b[2], a[1]:b[1], a[0]:b[0]])
+        return found[found != leaf]
+
+    def closure(self, leaf: int) -> list[int]:
+        """``leaf`` and every coarser neighbour that must split first to keep the tree 2:1 balanced."""
+        out, stack, seen = [], [leaf], {leaf}
+        while stack:
+            x = stack.pop()
+            out.append(x)
+            for nb in self.neighbours(x):
+                nb = int(nb)
+                if self.level[nb] < self.level[x] and nb not in seen:
+                    seen.add(nb)
+                    stack.append(nb)
+        return out
+
+    def _children(self, leaf: int) -> list[np.ndarray]:
+        level = self.level[leaf]
+        child = self.scales[level + 1]
+        f = self.scales[level] // child
+        return [self.origin[leaf] + child * np.array([i, j, k]) for k in range(f[2]) for j in range(f[1])
+                for i in range(f[0])]
+
+    def new_corners(self, leaves: list[int]) -> int:
+        """Probes that splitting ``leaves`` would add."""
+        points = set()
+        for leaf in leaves:
+            level = self.level[leaf]
+            child = self.scales[level + 1]
+            lo, hi = self._box(leaf)
+            axes = [np.arange(lo[a], hi[a] + 1, child[a]) for a in range(3)]
+            z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+            new = ~self.corners[z, y, x]
+            points.update(zip(x[new].tolist(), y[new].tolist(), z[new].tolist()))
+        return len(points)
+
+    def split(self, leaves: list[int]) -> None:
+        """Split ``leaves`` (a :meth:`closure`), coarsest first."""
+        for leaf in sorted(leaves, key=lambda x: (self.level[x], x)):
+            level = self.level[leaf]
+            self.alive[leaf] = False
+            for origin in self._children(leaf):
+                self._add(level + 1, origin)
+
+    def refine(self, area: np.ndarray, budget: int, cell_size: np.ndarray) -> None:
+        """Split leaves holding geometry, the largest :func:`split_priority` first, within ``budget`` probes.
+
+        ``area [nz, ny, nx]``: surface area per finest cell (m^2); ``cell_size [3]``: a finest cell, metres.
+        A split that would pass the budget is skipped; refinement ends after :data:`MAX_SKIPPED` in a row.
+        """
+        import heapq
+
+        near = _grown(area).astype(np.int64)
+        level_area = [_block_sums(area, sc) for sc in self.scales]
+        level_near = [_block_sums(near, sc) for sc in self.scales]
+        last = len(self.scales) - 1
+        heap: list = []
+
+        def push(leaf: int) -> None:
+            level = self.level[leaf]
+            cell = tuple((self.origin[leaf] // self.scales[level])[::-1])
+            if level < last and level_near[level][cell] > 0:
+                size = float(np.max(self.scales[level] * cell_size))
+                heapq.heappush(heap, (-split_priority(float(level_area[level][cell]), size), leaf))
+
+        for leaf in range(len(self.level)):
+            push(leaf)
+        skipped = 0
+        while heap and skipped < MAX_SKIPPED:
+            _, leaf = heapq.heappop(heap)
+            if not self.alive[leaf]:
+                continue
+            group = self.closure(leaf)
+            if self.probe_count + self.new_corners(group) > budget:
+                skipped += 1
+                continue
+            skipped = 0
+            first = len(self.level)
+            self.split(group)
+            for child in range(first, len(self.level)):
+                push(child)
+
+
+def split_priority(area: float, size: float) -> float:
+    """How much splitting a cell of ``size`` metres holding ``area`` m^2 of surface is worth: the surface
+    it serves times its size, the width of the band around a shadow edge or a wall that a blend of its
+    corners gets wrong (smooth light fares better, as ``size^2``, so this favours the edges)."""
+    return area * size
+
+
+# --------------------------------------------------------------------------- the grid
+
+
+class AdaptiveGrid:
+    """Probes at the corners of a balanced octree's leaves (see the module docstring).
+
+    Build one with :meth:`fit`; ``AdaptiveGrid(origin, spacing, lattice, level_scale, leaf_level,
+    leaf_origin, rotation)`` rebuilds a stored one. Shapes: ``leaf_level [leaf_count]``,
+    ``leaf_origin [leaf_count, 3]`` (finest-lattice coordinates of each leaf's low corner).
+    """
+
+    layout = "octree"
+
+    def __init__(self, origin, spacing, lattice, level_scale, leaf_level, leaf_origin, rotation=None):
+        self.origin = _vec3("origin", origin)
+        self.spacing = _vec3("spacing", spacing, positive=True)
+        """``[3]`` finest-lattice spacing along the local axes, metres (the smallest probe spacing)."""
+        self.rotation = _rotation(rotation)
+        self.lattice = np.asarray(lattice, dtype=np.int64).reshape(3)
+        self.level_scale = np.asarray(level_scale, dtype=np.int64).reshape(-1, 3)
+        self.leaf_level = np.asarray(leaf_level, dtype=np.int64).reshape(-1)
+        self.leaf_origin = np.asarray(leaf_origin, dtype=np.int64).reshape(-1, 3)
+        self._check()
+        self._derive()
+
+    # -- construction -------------------------------------------------------------
+
+    @classmethod
+    def fit(cls, scene_or_bounds, options: PlacementOptions | None = None, *, rotation=None) -> "AdaptiveGrid":
+        """Place probes for a scene (or empty bounds ``(lo, hi)``) with ``options`` (:class:`PlacementOptions`)."""
+        opts = resolve_placement(scene_or_bounds, options, rotation=rotation)
+        rot = _rotation(rotation)
+        lo, hi = _box(scene_or_bounds, rot, opts.margin)
+        extent = hi - lo
+        inset = np.minimum(WALL_INSET * opts.min_spacing, 0.25 * extent)
+        lo, extent = lo + inset, extent - 2.0 * inset
+        root = np.maximum(1, np.ceil(extent / opts.max_spacing - 1e-9)).astype(np.int64)
+        scales = _level_scales(extent / root, opts.min_spacing)
+        while int(np.prod(root * scales[0])) > MAX_LOOKUP_CELLS and len(scales) > 1:
+            scales = scales[:-1] // scales[-2]  # drop the finest level
+        lattice = root * scales[0]
+        spacing = extent / lattice
+        tree = _Octree(root, scales)
+        if tree.probe_count > opts.probe_budget:
+            raise InvalidArgumentError(
+                "probe_budget", f"{opts.probe_budget} probes cannot hold even the coarsest level "
+                f"({tree.probe_count} probes at max_spacing {opts.max_spacing:g} m); raise it or max_spacing")
+        is_scene = not (isinstance(scene_or_bounds, (tuple, list)) and len(scene_or_bounds) == 2)
+        if is_scene and len(scales) > 1:
+            tree.refine(_surface_area_grid(scene_or_bounds, rot, lo, spacing, lattice), opts.probe_budget, spacing)
+        alive = np.nonzero(tree.alive)[0]
+        grid = cls(rot @ lo, spacing, lattice, scales, np.array(tree.level)[alive],
+                   np.array(tree.origin).reshape(-1, 3)[alive], rot)
+        grid.placement = opts
+        return grid
+
+    def _check(self) -> None:
+        L = self.level_scale.shape[0]
+        if L < 1 or np.any(self.level_scale < 1) or np.any(self.level_scale[-1] != 1) or np.any(self.lattice < 1):
+            raise InvalidArgumentError("grid", "adaptive grid with invalid levels or lattice")
+        if np.any(self.lattice % self.level_scale[0]):
+            raise InvalidArgumentError("grid", "adaptive grid lattice is not a whole number of root cells")
+        if self.leaf_level.shape[0] != self.leaf_origin.shape[0] or self.leaf_level.shape[0] == 0:
+            raise InvalidArgumentError("grid", "adaptive grid needs one level and one origin per leaf")
+        if np.any((self.leaf_level < 0) | (self.leaf_level >= L)):
+            raise InvalidArgumentError("grid", "adaptive grid leaf level out of range")
+        size = self.level_scale[self.leaf_level]
+        if np.any(self.leaf_origin < 0) or np.any(self.leaf_origin + size > self.lattice) or np.any(self.leaf_origin % size):
+            raise InvalidArgumentError("grid", "adaptive grid leaf outside the lattice or off its level's cells")
+        if int(np.prod(size, axis=1).sum()) != int(np.prod(self.lattice)):
+            raise InvalidArgumentError("grid", "adaptive grid leaves do not tile the lattice once")
+
+    # -- derived tables -------------------------------------------------------------
+
+    def _derive(self) -> None:
+        size = self.level_scale[self.leaf_level]  # [B, 3]
+        corners = self.leaf_origin[:, None, :] + CORNER_OFFSETS[None] * size[:, None, :]  # [B, 8, 3]
+        key = self._key(corners.reshape(-1, 3))
+        unique, inverse = np.unique(key, return_inverse=True)
+        self.probe_coords = self._unkey(unique)
+        self.leaf_probes = inverse.reshape(-1, 8).astype(np.int64)
+        nx, ny, nz = (int(v) for v in self.lattice)
+        leaf_of = np.full((nz, ny, nx), -1, dtype=np.int64)
+        for leaf in range(self.leaf_count):
+            lo, hi = self.leaf_origin[leaf], self.leaf_origin[leaf] + size[leaf]
+            leaf_of[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]] = leaf
+        if np.any(leaf_of < 0):
+            raise InvalidArgumentError("grid", "adaptive grid leaves overlap")
+        self.leaf_of_cell = leaf_of.reshape(-1)
+        self._hanging()
+
+    def _key(self, coords: np.ndarray) -> np.ndarray:
+        nx, ny = int(self.lattice[0]) + 1, int(self.lattice[1]) + 1
+        c = np.asarray(coords, dtype=np.int64)
+        return c[..., 0] + nx * (c[..., 1] + ny * c[..., 2])
+
+    def _unkey(self, key: np.ndarray) -> np.ndarray:
+        nx, ny = int(self.lattice[0]) + 1, int(self.lattice[1]) + 1
+        return np.stack([key % nx, (key // nx) % ny, key // (nx * ny)], axis=-1)
+
+    def _hanging(self) -> None:
+        """Find the hanging probes and the trilinear weights of the coarser leaf corners they take."""
+        key_sorted = self._key(self.probe_coords)  # sorted: probe_coords came from np.unique
+        rows, sources, weights, levels = [], [], [], []
+        taken = np.zeros(self.probe_count, dtype=bool)
+        for leaf in np.lexsort((np.arange(self.leaf_count), self.leaf_level)):
+            level = int(self.leaf_level[leaf])
+            if level + 1 >= self.level_count:
+                continue
+            size = self.level_scale[level]
+            step = self.level_scale[level + 1]
+            lo = self.leaf_origin[leaf]
+            axes = [np.arange(0, size[a] + 1, step[a]) for a in range(3)]
+            z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+            rel = np.stack([x.reshape(-1), y.reshape(-1), z.reshape(-1)], axis=1)
+            on_boundary = np.any((rel == 0) | (rel == size), axis=1)
+            corner = np.all((rel == 0) | (rel == size), axis=1)
+            rel = rel[on_boundary & ~corner]
+            if rel.size == 0:
+                continue
+            key = self._key(lo + rel)
+            pos = np.searchsorted(key_sorted, key)
+            pos = np.minimum(pos, key_sorted.size - 1)
+            found = key_sorted[pos] == key
+            for r, p in zip(rel[found], pos[found]):
+                if taken[p]:
+                    continue
+                taken[p] = True
+                alpha = r / size
+                w = np.prod(np.where(CORNER_OFFSETS == 1, alpha, 1.0 - alpha), axis=1)
+                rows.append(int(p))
+                sources.append(self.leaf_probes[leaf])
+                weights.append(w)
+                levels.append(level)
+        order = np.argsort(np.array(levels, dtype=np.int64), kind="stable")
+        self.hanging = np.array(rows, dtype=np.int64).reshape(-1)[order]
+        """``[H]`` hanging probes, in the order :meth:`stitch` sets them (coarser constraints first)."""
+        self.hanging_sources = np.array(sources, dtype=np.int64).reshape(-1, 8)[order]
+        self.hanging_weights = np.array(weights, dtype=np.float64).reshape(-1, 8)[order]
+
+    # -- layout ---------------------------------------------------------------------
+
+    @property
+    def probe_count(self) -> int:
+        return int(self.probe_coords.shape[0])
+
+    @property
+    def leaf_count(self) -> int:
+        return int(self.leaf_level.shape[0])
+
+    @property
+    def level_count(self) -> int:
+        return int(self.level_scale.shape[0])
+
+    @property
+    def level_spacing(self) -> np.ndarray:
+        """``[L, 3]`` probe spacing of each level along the local axes, metres (level 0 the coarsest)."""
+        return self.level_scale * self.spacing
+
+    @property
+    def cell_diagonal(self) -> float:
+        """Diagonal of the largest leaf, metres."""
+        return float(np.linalg.norm(self.level_spacing[int(self.leaf_level.min())]))
+
+    @property
+    def is_rotated(self) -> bool:
+        return not np.allclose(self.rotation, np.eye(3), atol=1e-12)
+
+    @property
+    def probe_level(self) -> np.ndarray:
+        """``[probe_count]`` the finest level among the leaves each probe is a corner of."""
+        out = np.zeros(self.probe_count, dtype=np.int64)
+        np.maximum.at(out, self.leaf_probes.reshape(-1), np.repeat(self.leaf_level, 8))
+        return out
+
+    def positions(self, indices=None) -> np.ndarray:
+        """World positions ``[probe_count, 3]`` float64 of the probes (or of the given ``indices``)."""
+        c = self.probe_coords if indices is None else self.probe_coords[np.asarray(indices, dtype=np.int64)]
+        return self.origin + (c * self.spacing) @ self.rotation.T
+
+    def directions_to_local(self, dirs) -> np.ndarray:
+        """World directions ``[..., 3]`` in the volume's frame (``rotation.T @ w``)."""
+        return np.asarray(dirs, dtype=np.float64) @ self.rotation
+
+    def to_local(self, points) -> np.ndarray:
+        """World points ``[..., 3]`` in the grid's frame, relative to ``origin``, metres."""
+        return (np.asarray(points, dtype=np.float64) - self.origin) @ self.rotation
+
+    def locate(self, local) -> tuple[np.ndarray, np.ndarray]:
+        """Float64 lookup of grid-frame points ``local [N, 3]`` (:meth:`to_local`): the leaf ``[N]``
+        covering each (points outside the box take the nearest border leaf) and the point's
+        fractional position in it ``[N, 3]``, clamped to [0, 1]."""
+        p = np.asarray(local, dtype=np.float64).reshape(-1, 3)
+        cell = np.clip(np.floor(p / self.spacing), 0, self.lattice - 1).astype(np.int64)
+        nx, ny = int(self.lattice[0]), int(self.lattice[1])
+        leaf = self.leaf_of_cell[cell[:, 0] + nx * (cell[:, 1] + ny * cell[:, 2])]
+        size = self.level_scale[self.leaf_level[leaf]] * self.spacing
+        alpha = np.clip((p - self.leaf_origin[leaf] * self.spacing) / size, 0.0, 1.0)
+        return leaf, alpha
+
+    def neighbour_table(self) -> np.ndarray:
+        """``[probe_count, K]`` the probes sharing a leaf with each probe, ascending, padded with -1."""
+        a = np.repeat(self.leaf_probes, 8, axis=1).reshape(-1)
+        b = np.tile(self.leaf_probes, (1, 8)).reshape(-1)
+        pairs = np.unique(np.stack([a, b], axis=1)[a != b], axis=0)
+        counts = np.bincount(pairs[:, 0], minlength=self.probe_count)
+        table = np.full((self.probe_count, max(1, int(counts.max(initial=0)))), -1, dtype=np.int64)
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        col = np.arange(pairs.shape[0]) - start[pairs[:, 0]]
+        table[pairs[:, 0], col] = pairs[:, 1]
+        return table
+
+    def stitch(self, values: np.ndarray, *, squared: bool = False) -> np.ndarray:
+        """``values [probe_count, ...]`` with every hanging probe set to the trilinear interpolation of the
+        coarser leaf's corners (coarser constraints first, so chains resolve). ``squared``: ``values`` are
+        standard errors of independent estimates, combined as ``sqrt(sum w^2 se^2)``."""
+        out = np.array(values, copy=True)
+        flat = out.reshape(out.shape[0], -1)
+        for row, src, w in zip(self.hanging, self.hanging_sources, self.hanging_weights):
+            v = flat[src].astype(np.float64)
+            if squared:
+                flat[row] = np.sqrt(np.einsum("k,km->m", w * w, v * v)).astype(flat.dtype)
+            else:
+                flat[row] = np.einsum("k,km->m", w, v).astype(flat.dtype)
+        return out
+
+    def describe(self) -> str:
+        """One line: probes, leaves, levels and their spacings."""
+        spacings = ", ".join(f"{float(s.max()):.3g}" for s in self.level_spacing)
+        return (f"adaptive: {self.probe_count} probes ({self.hanging.size} stitched) on {self.leaf_count} leaves, "
+                f"{self.level_count} levels of {spacings} m")
+
+    # -- serialisation --------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        return {
+            "layout": self.layout,
+            "origin": self.origin.tolist(),
+            "spacing": self.spacing.tolist(),
+            "lattice": self.lattice.tolist(),
+            "level_scale": self.level_scale.tolist(),
+            "rotation": self.rotation.tolist(),
+            "leaves": np.concatenate([self.leaf_level[:, None], self.leaf_origin], axis=1).reshape(-1).tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "AdaptiveGrid":
+        try:
+            leaves = np.asarray(d["leaves"], dtype=np.int64).reshape(-1, 4)
+            return cls(d["origin"], d["spacing"], d["lattice"], d["level_scale"], leaves[:, 0], leaves[:, 1:],
+                       d.get("rotation"))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InvalidArgumentError("grid", f"incomplete adaptive grid description ({exc})") from None
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, AdaptiveGrid) and np.array_equal(self.origin, other.origin)
+                and np.array_equal(self.spacing, other.spacing) and np.array_equal(self.rotation, other.rotation)
+                and np.array_equal(self.lattice, other.lattice) and np.array_equal(self.level_scale, other.level_scale)
+                and np.array_equal(self.leaf_level, other.leaf_level)
+                and np.array_equal(self.leaf_origin, other.leaf_origin))
+
+    __hash__ = None
+
+    def __repr__(self) -> str:
+        return f"AdaptiveGrid({self.describe()})"
+
+
+def grid_from_dict(d: dict):
+    """A :class:`~shprobe.grid.ProbeGrid` or :class:`AdaptiveGrid` from its ``to_dict()``."""
+    if not isinstance(d, dict):
+        raise InvalidArgumentError("grid", f"must be a grid description, got {type(d).__name__}")
+    if d.get("layout") == AdaptiveGrid.layout:
+        return AdaptiveGrid.from_dict(d)
+    return ProbeGrid.from_dict(d)
