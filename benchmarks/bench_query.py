@@ -14,7 +14,11 @@ a 16^3 grid with random coefficients, states and distance moments; the points fi
 uniformly, in two orders: ``random`` (every thread's eight probes unrelated to its
 neighbours': the worst case for caches and GPU gathers) and ``spatial`` (the same points
 sorted by the Morton code of their lattice cell, as coherent as the pixels of a frame's
-G-buffer or a mesh's vertices).
+G-buffer or a mesh's vertices). Both run again on an adaptive volume
+(:class:`~shprobe.adaptive.AdaptiveGrid`, ``layout`` "adaptive") over the same box with the
+same order and at most as many probes (an octree of three levels refined round a sphere and
+a floor, so a third of its probes are stitched), ``trilinear`` and ``ddgi``: the table's last
+column is its throughput over the uniform volume's.
 
     python benchmarks/bench_query.py [--quick] [--device cpu|cuda] [--points N] [--json PATH]
 """
@@ -30,6 +34,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import warp as wp
@@ -39,6 +44,7 @@ from shprobe import query
 from shprobe._arrays import resolve_device
 from shprobe._io import atomic_path
 from shprobe.errors import ShprobeError
+from shprobe.adaptive import AdaptiveGrid, PlacementOptions
 from shprobe.grid import ProbeGrid
 from shprobe.shade import shade
 from shprobe.volume import ProbeVolume
@@ -66,13 +72,53 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def make_volume(rng, resolution: int = 16, order: int = 2, map_size: int = MAP_SIZE) -> ProbeVolume:
-    grid = ProbeGrid(origin=(0, 0, 0), spacing=0.5, resolution=(resolution,) * 3)
+#: Layouts timed: the uniform 16^3 grid and an adaptive octree over the same box with about as many probes.
+LAYOUTS = ("uniform", "adaptive")
+#: Weightings timed on the adaptive layout too.
+ADAPTIVE_WEIGHTINGS = ("trilinear", "ddgi")
+
+
+#: Probes per axis and spacing (metres) of the uniform benchmark volume.
+RESOLUTION = 16
+SPACING = 0.5
+
+
+def make_volume(rng, resolution: int = RESOLUTION, order: int = 2, map_size: int = MAP_SIZE) -> ProbeVolume:
+    """The uniform benchmark volume: ``resolution^3`` probes :data:`SPACING` apart, random contents."""
+    grid = ProbeGrid(origin=(0, 0, 0), spacing=SPACING, resolution=(resolution,) * 3)
+    return _random_volume(grid, rng, order, map_size)
+
+
+def make_adaptive_volume(rng, resolution: int = RESOLUTION, order: int = 2, map_size: int = MAP_SIZE) -> ProbeVolume:
+    """An adaptive volume over the uniform one's box with at most as many probes: an octree refined round a
+    sphere and a floor (three levels, 1.5 m to 0.375 m), random contents."""
+    side = SPACING * (resolution - 1)
+    u, v = np.meshgrid(np.linspace(0.0, np.pi, 24), np.linspace(0.0, 2.0 * np.pi, 48), indexing="ij")
+    sphere = np.stack([np.sin(u) * np.cos(v), np.cos(u), np.sin(u) * np.sin(v)], -1).reshape(-1, 3) * 0.3 * side
+    sphere += 0.5 * side
+    rows, cols = 24, 48
+    quads = [(i * cols + j, (i + 1) * cols + j, (i + 1) * cols + (j + 1) % cols, i * cols + (j + 1) % cols)
+             for i in range(rows - 1) for j in range(cols)]
+    tris = [(a, b, c) for a, b, c, d in quads] + [(a, c, d) for a, b, c, d in quads]
+    box = np.array([[x, y, z] for x in (0, side) for y in (0, side) for z in (0, side)], dtype=np.float64)
+    floor = np.array([[0, 0.1 * side, 0], [side, 0.1 * side, 0], [side, 0.1 * side, side], [0, 0.1 * side, side]])
+    n_s = sphere.shape[0]
+    positions = np.concatenate([sphere, floor, box])
+    indices = np.array(tris + [(n_s, n_s + 1, n_s + 2), (n_s, n_s + 2, n_s + 3)])
+    shape = SimpleNamespace(positions=positions, indices=indices, metadata={})
+    grid = AdaptiveGrid.fit(shape, PlacementOptions(max_spacing=side / 5, min_spacing=side / 20,
+                                                    probe_budget=resolution ** 3))
+    return _random_volume(grid, rng, order, map_size)
+
+
+def _random_volume(grid, rng, order: int, map_size: int) -> ProbeVolume:
     n, k = grid.probe_count, cv.coeff_count(order)
     coeffs = rng.normal(size=(n, k, 3)).astype(np.float32)
     coeffs[:, 0] += 4.0
     vis = np.zeros((n, 4, 2), np.float32)
-    mean = rng.uniform(0.2, 1.0, n)
+    # hit distances scale with each probe's cell (its finest level's, on an adaptive grid), as in a bake
+    scale = grid.level_spacing.max(axis=1)[grid.probe_level] / SPACING if isinstance(grid, AdaptiveGrid) else 1.0
+    mean = rng.uniform(0.2, 1.0, n) * scale
     vis[:, 0, 0] = mean / 0.28209479177387814
     vis[:, 0, 1] = (mean**2 + 0.02) / 0.28209479177387814
     vis[:, 1:, 0] = rng.normal(size=(n, 3)) * 0.1
@@ -90,8 +136,11 @@ POINT_ORDERS = ("random", "spatial")
 
 
 def spatial_order(vol: ProbeVolume, points: np.ndarray) -> np.ndarray:
-    """Indices sorting ``points [N, 3]`` by the Morton code of their lattice cell (ties keep their order)."""
-    cell = np.clip(np.floor(vol.grid.world_to_grid(points)), 0, 1023).astype(np.uint64)
+    """Indices sorting ``points [N, 3]`` by the Morton code of their lattice cell (an adaptive volume's: of its
+    finest lattice; ties keep their order)."""
+    g = vol.grid
+    lattice = g.to_local(points) / g.lattice_spacing if isinstance(g, AdaptiveGrid) else g.world_to_grid(points)
+    cell = np.clip(np.floor(lattice), 0, 1023).astype(np.uint64)
     code = np.zeros(points.shape[0], np.uint64)
     for bit in range(10):
         for axis in range(3):
@@ -112,7 +161,19 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
     dev = resolve_device(device_name)
     rng = np.random.default_rng(0)
     vol = make_volume(rng)
-    extent = (np.asarray(vol.grid.resolution) - 1) * vol.grid.spacing
+    rows = []
+    for layout in LAYOUTS:
+        target = vol if layout == "uniform" else make_adaptive_volume(rng)
+        rows += _bench_layout(dev, target, layout, count, numpy_count, repeats, shade_too and layout == "uniform",
+                              out_rows=out_rows and layout == "uniform")
+    return rows
+
+
+def _bench_layout(dev, vol: ProbeVolume, layout_name: str, count: int, numpy_count: int, repeats: int,
+                  shade_too: bool, *, out_rows: bool) -> list[dict]:
+    """:func:`bench`'s rows of one volume, each tagged ``layout``; the points fill the uniform volume's box."""
+    rng = np.random.default_rng(1)
+    extent = np.full(3, SPACING * (RESOLUTION - 1))  # the uniform volume's box, either layout
     points = rng.uniform(0, 1, size=(count, 3)) * extent
     normals = rng.normal(size=(count, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
@@ -133,11 +194,13 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
     rows = []
     m = min(numpy_count, count)
     for name, options in WEIGHTINGS.items():
+        if layout_name != "uniform" and name not in ADAPTIVE_WEIGHTINGS:
+            continue
         vd = view[:m] if name != "trilinear" else None
         host, target = (sh_only, dv_sh) if name in SH_MOMENTS else (vol, dv)
         t = median_time(lambda: numpy_reference(host, points[:m], normals[:m], vd, options), max(1, repeats // 2))
         rows.append(dict(stage="irradiance", weights=name, impl="numpy float64", threads=1, count=m, seconds=t,
-                         per_second=m / t, points="random"))
+                         per_second=m / t, points="random", layout=layout_name))
         for order, (pw, nw, vw_all) in sets.items():
             vw = vw_all if name != "trilinear" else None
             for layout in layouts:
@@ -148,7 +211,8 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
                                         repeats)
                         impl = f"warp {dev.alias}" if layout is None else f"warp {dev.alias} {layout}"
                         rows.append(dict(stage="irradiance", weights=name, impl=impl, threads=th or 0,
-                                         count=count, seconds=t, per_second=count / t, points=order))
+                                         count=count, seconds=t, per_second=count / t, points=order,
+                                         layout=layout_name))
                 finally:
                     query.LAYOUT = previous
         for th in threads if out_rows else ():
@@ -156,7 +220,7 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
             t = median_time(lambda: query.irradiance(target, p_w, n_w, view_dirs=vw, threads=th, out=out, **options),
                             repeats)
             rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias} out=", threads=th or 0,
-                             count=count, seconds=t, per_second=count / t, points="random"))
+                             count=count, seconds=t, per_second=count / t, points="random", layout=layout_name))
     if shade_too:
         color = wp.array(np.full((count, 3), 0.7, np.float32), dtype=wp.vec3, device=dev)
         rough = wp.array(rng.uniform(size=count).astype(np.float32), dtype=wp.float32, device=dev)
@@ -164,19 +228,30 @@ def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_to
         for th in threads:
             t = median_time(lambda: shade(dv, p_w, n_w, v_w, color, rough, metal, threads=th), repeats)
             rows.append(dict(stage="shade full", weights="ddgi", impl=f"warp {dev.alias}", threads=th or 0,
-                             count=count, seconds=t, per_second=count / t, points="random"))
+                             count=count, seconds=t, per_second=count / t, points="random", layout=layout_name))
     return rows
 
 
+def uniform_ratios(rows: list[dict]) -> dict:
+    """``{(weights, points, impl, threads): adaptive / uniform points/s}`` of the Warp rows timed on both layouts."""
+    key = lambda r: (r["weights"], r["points"], r["impl"], r["threads"])  # noqa: E731
+    uniform = {key(r): r["per_second"] for r in rows if r.get("layout") == "uniform" and r["stage"] == "irradiance"}
+    return {key(r): r["per_second"] / uniform[key(r)] for r in rows
+            if r.get("layout") == "adaptive" and not r["impl"].startswith("numpy") and key(r) in uniform}
+
+
 def print_table(rows: list[dict]) -> None:
-    base = {r["weights"]: r["per_second"] for r in rows if r["impl"].startswith("numpy")}
-    print(f"{'stage':<11} {'weights':<10} {'points':<8} {'implementation':<17} {'threads':>7} {'count':>10} "
-          f"{'median s':>10} {'points/s':>12} {'vs numpy':>9}")
+    base = {(r["weights"], r.get("layout")): r["per_second"] for r in rows if r["impl"].startswith("numpy")}
+    vs_uniform = uniform_ratios(rows)
+    print(f"{'stage':<11} {'layout':<9} {'weights':<10} {'points':<8} {'implementation':<17} {'threads':>7} "
+          f"{'count':>10} {'median s':>10} {'points/s':>12} {'vs numpy':>9} {'vs uniform':>10}")
     for r in rows:
         threads = "-" if r["threads"] == 0 else str(r["threads"])
-        ratio = r["per_second"] / base[r["weights"]]
-        print(f"{r['stage']:<11} {r['weights']:<10} {r['points']:<8} {r['impl']:<17} {threads:>7} {r['count']:>10} "
-              f"{r['seconds']:>10.5f} {r['per_second']:>12.4g} {ratio:>8.1f}x")
+        ratio = r["per_second"] / base[(r["weights"], r.get("layout"))]
+        uni = vs_uniform.get((r["weights"], r["points"], r["impl"], r["threads"])) if r.get("layout") == "adaptive" else None
+        print(f"{r['stage']:<11} {r.get('layout', ''):<9} {r['weights']:<10} {r['points']:<8} {r['impl']:<17} "
+              f"{threads:>7} {r['count']:>10} {r['seconds']:>10.5f} {r['per_second']:>12.4g} {ratio:>8.1f}x "
+              f"{'' if uni is None else f'{uni:.2f}x':>10}")
 
 
 def main(argv: list[str] | None = None) -> int:

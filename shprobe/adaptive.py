@@ -355,17 +355,17 @@ def split_priority(area: float, size: float) -> float:
 class AdaptiveGrid:
     """Probes at the corners of a balanced octree's leaves (see the module docstring).
 
-    Build one with :meth:`fit`; ``AdaptiveGrid(origin, spacing, lattice, level_scale, leaf_level,
+    Build one with :meth:`fit`; ``AdaptiveGrid(origin, lattice_spacing, lattice, level_scale, leaf_level,
     leaf_origin, rotation)`` rebuilds a stored one. Shapes: ``leaf_level [leaf_count]``,
     ``leaf_origin [leaf_count, 3]`` (finest-lattice coordinates of each leaf's low corner).
     """
 
     layout = "octree"
 
-    def __init__(self, origin, spacing, lattice, level_scale, leaf_level, leaf_origin, rotation=None):
+    def __init__(self, origin, lattice_spacing, lattice, level_scale, leaf_level, leaf_origin, rotation=None):
         self.origin = _vec3("origin", origin)
-        self.spacing = _vec3("spacing", spacing, positive=True)
-        """``[3]`` finest-lattice spacing along the local axes, metres (the smallest probe spacing)."""
+        self.lattice_spacing = _vec3("lattice_spacing", lattice_spacing, positive=True)
+        """``[3]`` the finest lattice's spacing along the local axes, metres (its cells index the leaves)."""
         self.rotation = _rotation(rotation)
         self.lattice = np.asarray(lattice, dtype=np.int64).reshape(3)
         self.level_scale = np.asarray(level_scale, dtype=np.int64).reshape(-1, 3)
@@ -506,7 +506,13 @@ class AdaptiveGrid:
     @property
     def level_spacing(self) -> np.ndarray:
         """``[L, 3]`` probe spacing of each level along the local axes, metres (level 0 the coarsest)."""
-        return self.level_scale * self.spacing
+        return self.level_scale * self.lattice_spacing
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """``[3]`` probe spacing of the finest level that has leaves, metres (the smallest probe spacing: what
+        biases, clearances and relocation limits scale with, as a uniform grid's ``spacing``)."""
+        return self.level_spacing[int(self.leaf_level.max())]
 
     @property
     def cell_diagonal(self) -> float:
@@ -527,7 +533,7 @@ class AdaptiveGrid:
     def positions(self, indices=None) -> np.ndarray:
         """World positions ``[probe_count, 3]`` float64 of the probes (or of the given ``indices``)."""
         c = self.probe_coords if indices is None else self.probe_coords[np.asarray(indices, dtype=np.int64)]
-        return self.origin + (c * self.spacing) @ self.rotation.T
+        return self.origin + (c * self.lattice_spacing) @ self.rotation.T
 
     def directions_to_local(self, dirs) -> np.ndarray:
         """World directions ``[..., 3]`` in the volume's frame (``rotation.T @ w``)."""
@@ -542,11 +548,11 @@ class AdaptiveGrid:
         covering each (points outside the box take the nearest border leaf) and the point's
         fractional position in it ``[N, 3]``, clamped to [0, 1]."""
         p = np.asarray(local, dtype=np.float64).reshape(-1, 3)
-        cell = np.clip(np.floor(p / self.spacing), 0, self.lattice - 1).astype(np.int64)
+        cell = np.clip(np.floor(p / self.lattice_spacing), 0, self.lattice - 1).astype(np.int64)
         nx, ny = int(self.lattice[0]), int(self.lattice[1])
         leaf = self.leaf_of_cell[cell[:, 0] + nx * (cell[:, 1] + ny * cell[:, 2])]
-        size = self.level_scale[self.leaf_level[leaf]] * self.spacing
-        alpha = np.clip((p - self.leaf_origin[leaf] * self.spacing) / size, 0.0, 1.0)
+        size = self.level_scale[self.leaf_level[leaf]] * self.lattice_spacing
+        alpha = np.clip((p - self.leaf_origin[leaf] * self.lattice_spacing) / size, 0.0, 1.0)
         return leaf, alpha
 
     def neighbour_table(self) -> np.ndarray:
@@ -587,7 +593,7 @@ class AdaptiveGrid:
         return {
             "layout": self.layout,
             "origin": self.origin.tolist(),
-            "spacing": self.spacing.tolist(),
+            "lattice_spacing": self.lattice_spacing.tolist(),
             "lattice": self.lattice.tolist(),
             "level_scale": self.level_scale.tolist(),
             "rotation": self.rotation.tolist(),
@@ -598,14 +604,15 @@ class AdaptiveGrid:
     def from_dict(cls, d: dict) -> "AdaptiveGrid":
         try:
             leaves = np.asarray(d["leaves"], dtype=np.int64).reshape(-1, 4)
-            return cls(d["origin"], d["spacing"], d["lattice"], d["level_scale"], leaves[:, 0], leaves[:, 1:],
+            return cls(d["origin"], d["lattice_spacing"], d["lattice"], d["level_scale"], leaves[:, 0], leaves[:, 1:],
                        d.get("rotation"))
         except (KeyError, TypeError, ValueError) as exc:
             raise InvalidArgumentError("grid", f"incomplete adaptive grid description ({exc})") from None
 
     def __eq__(self, other) -> bool:
         return (isinstance(other, AdaptiveGrid) and np.array_equal(self.origin, other.origin)
-                and np.array_equal(self.spacing, other.spacing) and np.array_equal(self.rotation, other.rotation)
+                and np.array_equal(self.lattice_spacing, other.lattice_spacing)
+                and np.array_equal(self.rotation, other.rotation)
                 and np.array_equal(self.lattice, other.lattice) and np.array_equal(self.level_scale, other.level_scale)
                 and np.array_equal(self.leaf_level, other.leaf_level)
                 and np.array_equal(self.leaf_origin, other.leaf_origin))

@@ -102,7 +102,7 @@ class DeviceVolume:
         self.map_nearest = wp.array(nearest.astype(np.float32), dtype=float, device=dev)
         self.to_local = wp.mat33(*grid.rotation.T.astype(np.float32).reshape(-1))
         self.origin = wp.vec3(*grid.origin.astype(np.float32))
-        self.inv_spacing = wp.vec3(*(1.0 / grid.spacing).astype(np.float32))
+        self.inv_spacing = wp.vec3(*(1.0 / getattr(grid, "lattice_spacing", grid.spacing)).astype(np.float32))
         self.octree = isinstance(grid, AdaptiveGrid)
         self._upload_layout(grid)
         self.all_invalid = not bool(np.any(volume.state != ProbeState.INVALID))
@@ -118,8 +118,9 @@ class DeviceVolume:
             self.resolution = wp.vec3i(1, 1, 1)
             self.lookup_res = wp.vec3i(*(int(v) for v in grid.lattice))
             self.leaf_of_cell = wp.array(grid.leaf_of_cell.astype(np.int32), dtype=wp.int32, device=dev)
-            size = grid.level_scale[grid.leaf_level] * grid.spacing
-            self.leaf_origin = wp.array((grid.leaf_origin * grid.spacing).astype(np.float32), dtype=wp.vec3, device=dev)
+            size = grid.level_scale[grid.leaf_level] * grid.lattice_spacing
+            self.leaf_origin = wp.array((grid.leaf_origin * grid.lattice_spacing).astype(np.float32), dtype=wp.vec3,
+                                        device=dev)
             self.leaf_inv_size = wp.array((1.0 / size).astype(np.float32), dtype=wp.vec3, device=dev)
             self.leaf_probes = wp.array(grid.leaf_probes.astype(np.int32), dtype=kint.vec8i, device=dev)
         else:
@@ -523,7 +524,8 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
         if backface:
             to_probe = x - p[:, None, :]
             length = np.linalg.norm(to_probe, axis=2)
-            near = 1e-4 * float(np.min(grid.spacing))  # kernels.interpolate.COINCIDENT_CELLS
+            # kernels.interpolate.COINCIDENT_CELLS of the lattice the kernels index
+            near = 1e-4 * float(np.min(getattr(grid, "lattice_spacing", grid.spacing)))
             cos_t = np.where(length > near, np.einsum("nck,nk->nc", to_probe, n) / np.where(length > near, length, 1.0), 1.0)
             wrap = 0.5 * (cos_t + 1.0)
             w = w * (wrap * wrap + 0.2)

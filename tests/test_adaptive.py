@@ -138,10 +138,10 @@ def test_hanging_probes_sit_on_coarser_faces_and_stitch_exactly(grid):
 
 def _leaf_brute_force(grid, local):
     """Float64 reference: the leaf whose box holds each grid-frame point (points clamped into the box)."""
-    box_hi = grid.lattice * grid.spacing
+    box_hi = grid.lattice * grid.lattice_spacing
     p = np.clip(local, 0.0, np.nextafter(box_hi, 0.0))
     lo, hi = _leaf_boxes(grid)
-    lo_m, hi_m = lo * grid.spacing, hi * grid.spacing
+    lo_m, hi_m = lo * grid.lattice_spacing, hi * grid.lattice_spacing
     inside = np.all((p[:, None, :] >= lo_m[None]) & (p[:, None, :] < hi_m[None]), axis=2)
     assert np.all(inside.sum(axis=1) == 1)
     return np.argmax(inside, axis=1)
@@ -150,12 +150,12 @@ def _leaf_brute_force(grid, local):
 @pytest.mark.parametrize("device", DEVICES)
 def test_indirection_maps_every_point_to_its_leaf(grid, volume, device):
     rng = np.random.default_rng(1)
-    lo = grid.origin - 0.1 * grid.lattice * grid.spacing
-    hi = grid.origin + 1.1 * grid.lattice * grid.spacing
+    lo = grid.origin - 0.1 * grid.lattice * grid.lattice_spacing
+    hi = grid.origin + 1.1 * grid.lattice * grid.lattice_spacing
     points = lo + (hi - lo) * rng.random((20000, 3))
     local = grid.to_local(points)
     # keep points at least 1e-4 of a finest cell from every cell boundary, where float32 may round either way
-    frac = np.abs(local / grid.spacing - np.rint(local / grid.spacing))
+    frac = np.abs(local / grid.lattice_spacing - np.rint(local / grid.lattice_spacing))
     points, local = points[np.all(frac > 1e-4, axis=1)], local[np.all(frac > 1e-4, axis=1)]
     expect = _leaf_brute_force(grid, local)
     assert np.array_equal(grid.locate(local)[0], expect)
@@ -176,7 +176,7 @@ def test_query_matches_float64(volume, device, layout, weights, monkeypatch):
 
     monkeypatch.setattr(q, "LAYOUT", layout)
     rng = np.random.default_rng(2)
-    lo, hi = volume.grid.origin, volume.grid.origin + volume.grid.lattice * volume.grid.spacing
+    lo, hi = volume.grid.origin, volume.grid.origin + volume.grid.lattice * volume.grid.lattice_spacing
     p = lo + (hi - lo) * rng.random((3000, 3))
     n = rng.normal(size=(3000, 3))
     got = irradiance(volume, p, n, device=device, **weights)
@@ -205,7 +205,7 @@ def _level_faces(grid, count, rng):
                     u = rng.random((4, 3))
                     pts = a0 + (a1 - a0) * u
                     pts[:, axis] = plane
-                    out_p.append(pts * grid.spacing)
+                    out_p.append(pts * grid.lattice_spacing)
                     nrm = np.zeros((4, 3))
                     nrm[:, axis] = 1.0
                     out_n.append(nrm)
@@ -220,7 +220,7 @@ def test_blend_is_continuous_across_level_boundaries(two_rooms, grid, volume):
     rng = np.random.default_rng(4)
     local, axis_n = _level_faces(grid, 400, rng)
     assert local.shape[0] >= 50
-    eps = 1e-4 * float(grid.spacing.min())
+    eps = 1e-4 * float(grid.lattice_spacing.min())
     world = lambda x: grid.origin + x @ grid.rotation.T  # noqa: E731
     normals = rng.normal(size=local.shape)
     off = dict(validity=False, backface=False, visibility=False)
