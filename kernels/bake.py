@@ -54,7 +54,7 @@ from .scene import (
     env_sample,
     in_sun_cone,
     sun_sample,
-    surface_albedo,
+    surface_albedo_at,
     surface_emission,
 )
 from .interpolate import vec8f
@@ -95,6 +95,8 @@ def trace_from_hit(
     x: wp.vec3,
     ng: wp.vec3,
     tri: int,
+    bary_u: float,
+    bary_v: float,
     wo: wp.vec3,
     seed: int,
     probe: int,
@@ -104,7 +106,8 @@ def trace_from_hit(
     rr_start: int,
     ray_epsilon: float,
 ) -> wp.vec4:
-    """Radiance reflected towards ``wo`` at surface point ``x`` (geometric normal ``ng``, triangle ``tri``).
+    """Radiance reflected towards ``wo`` at surface point ``x`` (geometric normal ``ng``, triangle ``tri``,
+    barycentrics ``bary_u, bary_v`` as ``wp.mesh_query_ray`` gives them, for the texture lookup).
 
     The point's own emission is not included (the caller weights it). Returns ``(r, g, b,
     segments)`` with ``segments`` the rays traced (shadow and continuation).
@@ -118,7 +121,7 @@ def trace_from_hit(
         n = ng
         if wp.dot(ng, wo) < 0.0:
             n = -ng
-        albedo = surface_albedo(scene, tri)
+        albedo = surface_albedo_at(scene, tri, bary_u, bary_v)
         key = random_key(seed, probe, pass_index, ray, depth)
         p = x + n * ray_epsilon  # every new ray leaves on the n side: offset along the geometric normal
         f_scale = wp.cw_mul(throughput, albedo) * INV_PI  # throughput * f
@@ -181,6 +184,8 @@ def trace_from_hit(
                 radiance = radiance + wp.cw_mul(throughput, scene.sun_radiance) * mis
             break
         tri = q.face
+        bary_u = q.u
+        bary_v = q.v
         ng = q.normal
         x = p + wi * q.t
         le = surface_emission(scene, tri)
@@ -326,8 +331,8 @@ def trace_kernel(has_geometry: bool):
                         mis = power_heuristic(UNIFORM_SPHERE_PDF, pdf_light)
                     le = emitted * mis
                 x = origin + w * hit.t
-                result = trace_from_hit(scene, x, hit.normal, hit.face, -w, seed, probe, pass_index, ray, bounces,
-                                        rr_start, ray_epsilon)
+                result = trace_from_hit(scene, x, hit.normal, hit.face, hit.u, hit.v, -w, seed, probe, pass_index,
+                                        ray, bounces, rr_start, ray_epsilon)
                 le = le + wp.vec3(result[0], result[1], result[2])
                 segs += int(result[3])
         if escaped:

@@ -11,7 +11,15 @@ Geometry and materials:
     ``mesh`` (wp.uint64, for ``wp.mesh_query_ray``), ``positions`` (``[V]`` vec3),
     ``indices`` (``[3 T]`` int32, flat as ``wp.Mesh`` takes), ``triangle_count``,
     ``material_ids`` (``[T]`` int32), ``albedo`` and ``emission`` (``[M]`` vec3: transport
-    albedo ``base_color * (1 - metallic)`` and emitted radiance; emitters are two-sided).
+    albedo ``base_color * (1 - metallic)``, averaged over the texture if there is one, and
+    emitted radiance; emitters are two-sided).
+Textures (base colour, see :mod:`shprobe.scene` for the lookup rule):
+    ``albedo_factor`` (``[M]`` vec3: ``base_color * (1 - metallic)``, which a texel
+    multiplies), ``material_texture`` (``[M]`` int32 texture index, -1 untextured),
+    ``texture_offset``, ``texture_width``, ``texture_height`` (``[K]`` int32: where each
+    texture's rows start in ``texels`` and its size), ``texels`` (every texture's linear RGB,
+    row-major, row 0 at the image top, one after another), ``uvs`` (``[3 T]`` vec2: each
+    triangle's corners, as ``indices``). Untextured scenes: one-entry dummies.
 Environment (lat-long, mapping of :mod:`shprobe.conventions`):
     ``env_present`` (int 0/1), ``env_image`` (``[H, W]`` array2d of vec3),
     ``env_width``, ``env_height``, ``env_intensity``, ``env_cos_rot``, ``env_sin_rot``
@@ -41,7 +49,10 @@ Functions (all ``@wp.func``, same uniforms-to-sample mapping as the numpy method
 ``emitter_sample(scene, u1, u2, u3) -> EmitterSample`` (``point``, ``normal`` (the
 counter-clockwise front normal; emission is two-sided, so weigh by ``|cos|``),
 ``radiance``, ``pdf_area``, ``triangle``); ``emitter_pdf_area(scene, tri) -> float``;
-``surface_albedo(scene, tri)``, ``surface_emission(scene, tri)``,
+``surface_albedo(scene, tri)`` (the material's albedo, averaged over its texture),
+``surface_albedo_at(scene, tri, bary_u, bary_v)`` (the albedo at a hit, texture sampled at
+its ``uv``; ``bary_u, bary_v`` are ``wp.mesh_query_ray``'s, the weights of corners 0 and 1),
+``texture_sample(scene, texture, uv)`` (bilinear, REPEAT), ``surface_emission(scene, tri)``,
 ``triangle_normal(scene, tri)``; ``cdf_search(cdf, offset, n, u) -> int``,
 ``cdf_search_row`` and ``cdf_fraction`` for piecewise-constant tables (frames around a normal
 are in :mod:`shprobe.kernels.sampling`). :mod:`shprobe.kernels.lights` re-exports the light ones.
@@ -74,6 +85,8 @@ __all__ = [
     "emitter_sample",
     "emitter_pdf_area",
     "surface_albedo",
+    "surface_albedo_at",
+    "texture_sample",
     "surface_emission",
     "triangle_normal",
     "cdf_search",
@@ -89,6 +102,14 @@ class SceneData:
     material_ids: wp.array(dtype=wp.int32)
     albedo: wp.array(dtype=wp.vec3)
     emission: wp.array(dtype=wp.vec3)
+
+    albedo_factor: wp.array(dtype=wp.vec3)
+    material_texture: wp.array(dtype=wp.int32)
+    texture_offset: wp.array(dtype=wp.int32)
+    texture_width: wp.array(dtype=wp.int32)
+    texture_height: wp.array(dtype=wp.int32)
+    texels: wp.array(dtype=wp.vec3)
+    uvs: wp.array(dtype=wp.vec2)
 
     env_present: int
     env_image: wp.array2d(dtype=wp.vec3)
@@ -307,7 +328,48 @@ def triangle_normal(scene: SceneData, tri: int) -> wp.vec3:
 
 @wp.func
 def surface_albedo(scene: SceneData, tri: int) -> wp.vec3:
+    """Transport albedo of triangle ``tri``'s material (averaged over its texture, if any)."""
     return scene.albedo[scene.material_ids[tri]]
+
+
+@wp.func
+def _texel(scene: SceneData, texture: int, i: int, j: int) -> wp.vec3:
+    return scene.texels[scene.texture_offset[texture] + j * scene.texture_width[texture] + i]
+
+
+@wp.func
+def texture_sample(scene: SceneData, texture: int, uv: wp.vec2) -> wp.vec3:
+    """Bilinear texel lookup of texture ``texture`` at ``uv`` with REPEAT wrapping (origin top-left)."""
+    w = scene.texture_width[texture]
+    h = scene.texture_height[texture]
+    x = (uv[0] - wp.floor(uv[0])) * float(w) - 0.5
+    y = (uv[1] - wp.floor(uv[1])) * float(h) - 0.5
+    xf = wp.floor(x)
+    yf = wp.floor(y)
+    fx = x - xf
+    fy = y - yf
+    i0 = ((int(xf) % w) + w) % w
+    j0 = ((int(yf) % h) + h) % h
+    i1 = (i0 + 1) % w
+    j1 = (j0 + 1) % h
+    top = _texel(scene, texture, i0, j0) * (1.0 - fx) + _texel(scene, texture, i1, j0) * fx
+    bottom = _texel(scene, texture, i0, j1) * (1.0 - fx) + _texel(scene, texture, i1, j1) * fx
+    return top * (1.0 - fy) + bottom * fy
+
+
+@wp.func
+def surface_albedo_at(scene: SceneData, tri: int, bary_u: float, bary_v: float) -> wp.vec3:
+    """Transport albedo at a point of triangle ``tri``: its texture (if any) sampled at the point's ``uv``.
+
+    ``bary_u, bary_v`` are ``wp.mesh_query_ray``'s barycentrics: the point is
+    ``bary_u p0 + bary_v p1 + (1 - bary_u - bary_v) p2``. Untextured: :func:`surface_albedo`.
+    """
+    m = scene.material_ids[tri]
+    texture = scene.material_texture[m]
+    if texture < 0:
+        return scene.albedo[m]
+    uv = scene.uvs[3 * tri] * bary_u + scene.uvs[3 * tri + 1] * bary_v + scene.uvs[3 * tri + 2] * (1.0 - bary_u - bary_v)
+    return wp.cw_mul(scene.albedo_factor[m], texture_sample(scene, texture, uv))
 
 
 @wp.func
@@ -393,6 +455,7 @@ class WarpScene:
         self.material_ids = arr(scene.material_ids.astype(np.int32), wp.int32)
         self.albedo = arr(np.array([m.diffuse_albedo for m in scene.materials], dtype=f32), wp.vec3)
         self.emission = arr(np.array([m.emission for m in scene.materials], dtype=f32), wp.vec3)
+        self._upload_textures(scene, arr)
 
         d = SceneData()
         d.mesh = self.mesh.id
@@ -402,6 +465,13 @@ class WarpScene:
         d.material_ids = self.material_ids
         d.albedo = self.albedo
         d.emission = self.emission
+        d.albedo_factor = self.albedo_factor
+        d.material_texture = self.material_texture
+        d.texture_offset = self.texture_offset
+        d.texture_width = self.texture_width
+        d.texture_height = self.texture_height
+        d.texels = self.texels
+        d.uvs = self.uvs
 
         env = scene.environment
         if env is not None:
@@ -471,6 +541,33 @@ class WarpScene:
         d.triangle_pdf_area = self.triangle_pdf_area
         d.emitter_total_weight = float(em.total_weight)
         self.data = d
+
+    def _upload_textures(self, scene, arr) -> None:
+        """The texture arrays of :class:`SceneData` (one-entry dummies when no material is textured)."""
+        textures = scene.textures
+        index = {id(t): k for k, t in enumerate(textures)}
+        mats = scene.materials
+        self.albedo_factor = arr(np.array([m.albedo_factor for m in mats], dtype=np.float32), wp.vec3)
+        self.material_texture = arr(np.array([index.get(id(m.texture), -1) for m in mats], np.int32), wp.int32)
+        if textures:
+            sizes = np.array([t.width * t.height for t in textures], np.int64)
+            offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+            if int(sizes.sum()) >= 2**31:
+                from shprobe.errors import InvalidArgumentError
+
+                raise InvalidArgumentError("scene", "its textures hold 2**31 texels or more; too many to upload")
+            texels = np.concatenate([t.image.reshape(-1, 3) for t in textures])
+            widths = [t.width for t in textures]
+            heights = [t.height for t in textures]
+            uvs = scene.uvs.reshape(-1, 2)
+        else:
+            offsets, widths, heights = [0], [1], [1]
+            texels, uvs = np.zeros((1, 3)), np.zeros((1, 2))
+        self.texture_offset = arr(np.asarray(offsets, np.int32), wp.int32)
+        self.texture_width = arr(np.asarray(widths, np.int32), wp.int32)
+        self.texture_height = arr(np.asarray(heights, np.int32), wp.int32)
+        self.texels = arr(np.asarray(texels, np.float32), wp.vec3)
+        self.uvs = arr(np.asarray(uvs, np.float32), wp.vec2)
 
     @property
     def triangle_count(self) -> int:

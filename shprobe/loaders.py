@@ -10,25 +10,59 @@ glTF 2.0 / GLB
     ``baseColorFactor`` (RGB; alpha ignored), ``metallicFactor``, ``roughnessFactor``,
     ``emissiveFactor`` times ``KHR_materials_emissive_strength.emissiveStrength`` (HDR
     emitters as Blender writes them; trimesh ignores the extension, so it is applied to
-    the JSON before trimesh reads it). A ``baseColorTexture`` is reduced to its mean
-    (sRGB texels decoded to linear, times the factor) with a :class:`SceneWarning`.
+    the JSON before trimesh reads it). A ``baseColorTexture`` is kept as a
+    :class:`~shprobe.scene.Texture` (8-bit sRGB texels decoded to linear) that multiplies
+    the factor, with the primitive's ``TEXCOORD_0`` as per-corner uvs (glTF's origin, the
+    image's top-left, is the scene's). Textures are looked up bilinearly with REPEAT
+    wrapping; a ``texCoord`` other than 0, ``KHR_texture_transform``, another wrap mode or
+    NEAREST filtering is not honoured and warned about, as are an ``emissiveTexture`` and a
+    ``metallicRoughnessTexture`` (not used: their factors alone). Negative ``emissiveFactor`` or ``emissiveStrength``
+    raise :class:`~shprobe.errors.SceneError`.
     Factors are read from the JSON in float precision (trimesh stores colours as 8 bits).
     A primitive without a material gets the default material (not glTF's metallic
     default, which would make it black in transport). glTF's frame is shprobe's (+y up,
     metres), so nothing is converted.
 OBJ + MTL
-    ``Kd`` is the albedo (linear), ``Ke`` the emitted radiance; a face without a material
-    gets the default material. Assumed +y up, metres (a manifest can say otherwise).
+    ``Kd`` is the albedo (linear), ``Ke`` the emitted radiance (negative values raise
+    :class:`~shprobe.errors.SceneError`); a face without a material gets the default
+    material. ``map_Kd`` is a base-colour texture (sRGB decoded) multiplying ``Kd`` (1 when
+    the material gives no ``Kd``), with the ``vt`` coordinates as uvs (OBJ's origin is the
+    image's bottom-left: ``v`` is turned to the scene's top-left origin). ``Ks``/``Ns``
+    (specular) and ``map_Ke`` are not used, with a :class:`SceneWarning`. Assumed +y up,
+    metres (a manifest can say otherwise).
 PLY
     Vertex colours (8-bit, taken as sRGB-encoded and decoded to linear) are the albedo:
     each triangle gets the mean of its three vertices' colours, and triangles of equal
     colour share a material. Without colours: the default material. +y up, metres.
 
-Every loader checks what it read: a missing file, an unknown extension, a file that is
-not what its extension says, a truncated GLB, no triangles, NaN or infinite positions and
-indices out of range raise :class:`~shprobe.errors.SceneError` naming the file.
-Degenerate (zero-area) triangles are dropped with a :class:`SceneWarning`, their count
-kept in ``scene.metadata["degenerate_triangles_dropped"]``.
+Textures: a textured material on a mesh without texture coordinates gets the texture's
+mean colour (times the factor), and a texture that cannot be read leaves the factor alone;
+each with one :class:`SceneWarning` per material.
+
+Every loader checks what it read: a path that is not a ``str`` or ``os.PathLike`` raises
+:class:`~shprobe.errors.InvalidArgumentError`; a missing file, an unknown extension, a file
+that is not what its extension says, a truncated GLB, no triangles, NaN or infinite
+positions, indices out of range and coordinates float32 cannot trace accurately (see
+below) raise :class:`~shprobe.errors.SceneError` naming the file. Degenerate (zero-area)
+triangles are dropped with a :class:`SceneWarning`, their count kept in
+``scene.metadata["degenerate_triangles_dropped"]``.
+
+Coordinate limits (checked on the assembled scene, in metres, after any manifest transform):
+both tracers trace in float32 and move ray origins off surfaces by ``1e-4`` of the scene's
+size (:data:`RAY_OFFSET_FRACTION`; never less than ``1e-7`` m).
+
+* ``|coordinate| <= MAX_COORDINATE = 1e9``: the bake normalises cross products of triangle
+  edges in float32, which raises edge lengths to the fourth power; float32 overflows beyond
+  ``3.4e38``, so edges must stay below ``3.4e38 ** 0.25 = 4.3e9`` m (a furnace box scaled to
+  3e9 m already bakes wrong). Coordinates within ``1e9`` keep every edge below
+  ``2 sqrt(3) 1e9 = 3.5e9`` m.
+* the diagonal of the bounds at least ``MIN_EXTENT = 1e-3`` m: below it the tracers' floor of
+  ``1e-7`` m is no longer ``1e-4`` of the scene (such a scene is almost always a unit mistake).
+* the ray offset spans at least ``OFFSET_SPACINGS = 4`` float32 spacings at the largest
+  coordinate ``M``: ``4 * spacing(M) <= 1e-4 * diagonal``. A float32 coordinate is only
+  known to half a spacing, so an offset of fewer spacings lets rays start behind the surface
+  they leave (a 3.5 m box 1e4 m from the origin, where the spacing is 1e-3 m, bakes wrong).
+  Roughly, a scene may lie up to about 200 of its diagonals from the origin.
 
 Manifest (``*.toml``)
 ---------------------
@@ -69,10 +103,13 @@ Unknown keys and values of the wrong type raise :class:`SceneError` naming the k
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
+import re
 import struct
+import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,15 +117,38 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ImageError, InvalidArgumentError, SceneError, ShprobeError
-from .scene import EnvironmentLight, Material, Scene, Sun
+from .scene import EnvironmentLight, Material, Scene, Sun, Texture
 
-__all__ = ["load_scene", "load_mesh", "load_manifest", "scene_from_parts", "MeshPart", "SceneWarning", "MESH_EXTENSIONS"]
+__all__ = [
+    "load_scene", "load_mesh", "load_manifest", "scene_from_parts", "MeshPart", "SceneWarning", "MESH_EXTENSIONS",
+    "MAX_COORDINATE", "MIN_EXTENT", "OFFSET_SPACINGS", "RAY_OFFSET_FRACTION",
+]
 
 MESH_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
 
+#: Largest vertex coordinate magnitude of a loaded scene, metres (see the module docstring).
+MAX_COORDINATE = 1.0e9
+#: Smallest diagonal of a loaded scene's bounds, metres.
+MIN_EXTENT = 1.0e-3
+#: Float32 spacings at the largest coordinate the ray offset must span.
+OFFSET_SPACINGS = 4
+#: Ray-origin offset of the bake and the reference as a fraction of the scene's size.
+RAY_OFFSET_FRACTION = 1.0e-4
+
+_PACKAGE_DIR = str(Path(__file__).resolve().parent)
+
 
 class SceneWarning(UserWarning):
-    """A scene loaded, but something in it was changed or approximated (dropped triangles, averaged textures)."""
+    """A scene loaded, but something in it was changed, approximated or not used (dropped triangles,
+    textures without uvs, specular terms)."""
+
+
+def _warn(path, message: str) -> None:
+    """One :class:`SceneWarning` ``"<path>: <message>"``, attributed to the first caller outside shprobe."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and frame.f_code.co_filename.startswith(_PACKAGE_DIR):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(f"{path}: {message}", SceneWarning, stacklevel=level)
 
 
 @dataclass
@@ -101,6 +161,8 @@ class MeshPart:
     face_materials: list[Material] | None = None
     """Optional per-face materials: ``face_materials[face_material_ids[t]]`` for triangle t (then ``material`` is unused)."""
     face_material_ids: np.ndarray | None = None
+    uvs: np.ndarray | None = None
+    """Optional ``[T, 3, 2]`` texture coordinates of each triangle's corners (scene convention: origin top-left)."""
 
 
 def load_scene(path: str | os.PathLike, *, default_material: Material | None = None) -> Scene:
@@ -113,7 +175,12 @@ def load_scene(path: str | os.PathLike, *, default_material: Material | None = N
 
 
 def _existing(path) -> Path:
-    p = Path(path)
+    if not isinstance(path, (str, os.PathLike)):
+        raise InvalidArgumentError("path", f"must be a file path (str or os.PathLike), got {type(path).__name__}")
+    try:
+        p = Path(path)
+    except TypeError:  # an os.PathLike that gives bytes
+        raise InvalidArgumentError("path", f"must name a file as text, got {path!r}") from None
     if not p.exists():
         raise SceneError(p, "no such file")
     if not p.is_file():
@@ -202,26 +269,83 @@ def _factor(p: Path, mat: dict, where: dict, key: str, default, size: int | None
     return arr
 
 
+_REPEAT = 10497  # glTF sampler wrap mode
+_NEAREST = 9728  # glTF sampler filter
+
+
+def _gltf_texture_notes(header: dict, info: dict) -> list[str]:
+    """What of a glTF ``baseColorTexture`` reference the lookup does not honour (it is bilinear, REPEAT, TEXCOORD_0)."""
+    notes = []
+    if info.get("texCoord", 0) != 0:
+        notes.append(f"texCoord {info['texCoord']} is not used (TEXCOORD_0 is)")
+    if "KHR_texture_transform" in info.get("extensions", {}):
+        notes.append("KHR_texture_transform is ignored")
+    try:
+        texture = header["textures"][info["index"]]
+        sampler = header["samplers"][texture["sampler"]] if "sampler" in texture else {}
+    except (KeyError, IndexError, TypeError):
+        return notes
+    if {sampler.get("wrapS", _REPEAT), sampler.get("wrapT", _REPEAT)} != {_REPEAT}:
+        notes.append("its clamped or mirrored wrap mode is not honoured (REPEAT is used)")
+    if sampler.get("magFilter") == _NEAREST:
+        notes.append("its NEAREST filter is not honoured (bilinear is used)")
+    return notes
+
+
+def _gltf_image_name(header: dict, info: dict) -> tuple[int, str]:
+    """``(image index, name)`` of the image a texture reference samples (index -1 when the JSON does not say)."""
+    try:
+        source = int(header["textures"][info["index"]]["source"])
+        image = header["images"][source]
+    except (KeyError, IndexError, TypeError, ValueError):
+        return -1, "baseColorTexture"
+    return source, str(image.get("uri") or image.get("name") or f"image {source}")
+
+
 def _gltf_materials(p: Path, header: dict) -> list[dict]:
     """Material fields of each glTF material from the JSON, in float precision."""
     out = []
     for k, mat in enumerate(header.get("materials", [])):
+        name = str(mat.get("name", f"material_{k}"))
         pbr = mat.get("pbrMetallicRoughness", {})
         base = _factor(p, mat, pbr, "baseColorFactor", [1.0, 1.0, 1.0, 1.0], 4)[:3]
         emissive = _factor(p, mat, mat, "emissiveFactor", [0.0, 0.0, 0.0], 3)
         strength = mat.get("extensions", {}).get("KHR_materials_emissive_strength", {})
-        s = float(_factor(p, mat, strength, "emissiveStrength", 1.0, None))
+        s = _factor(p, mat, strength, "emissiveStrength", 1.0, None)
+        for key, value in (("emissiveFactor", emissive), ("emissiveStrength", s)):
+            if np.any(value < 0.0):
+                raise SceneError(p, f"material {name!r}: {key} must be non-negative, got {value.tolist()}")
+        if "emissiveTexture" in mat:
+            _warn(p, f"material {name!r}: emissiveTexture is not used (emissiveFactor alone)")
+        if "metallicRoughnessTexture" in pbr:
+            _warn(p, f"material {name!r}: metallicRoughnessTexture is not used (metallicFactor and roughnessFactor alone)")
+        info = pbr.get("baseColorTexture")
+        if isinstance(info, dict):
+            notes = _gltf_texture_notes(header, info)
+            if notes:
+                _warn(p, f"material {name!r}: baseColorTexture: {'; '.join(notes)}")
         out.append(
             dict(
-                name=str(mat.get("name", f"material_{k}")),
+                name=name,
                 base_color=np.clip(base, 0.0, 1.0),
-                emission=np.maximum(emissive * s, 0.0),
+                emission=emissive * float(s),
                 metallic=float(np.clip(_factor(p, mat, pbr, "metallicFactor", 1.0, None), 0, 1)),
                 roughness=float(np.clip(_factor(p, mat, pbr, "roughnessFactor", 1.0, None), 0, 1)),
-                textured="baseColorTexture" in pbr,
+                image=_gltf_image_name(header, info) if isinstance(info, dict) else None,
             )
         )
     return out
+
+
+def _decode_texture(p: Path, image, material: str, name: str, fallback: str) -> Texture | None:
+    """A :class:`Texture` of a PIL image (8-bit sRGB decoded to linear), or None with a warning when it cannot be read."""
+    try:
+        texels = np.asarray(image.convert("RGB"), dtype=np.float64) / 255.0
+    except Exception as exc:
+        _warn(p, f"material {material!r}: texture {name!r} cannot be read ({type(exc).__name__}: {exc}); "
+                 f"using {fallback} alone")
+        return None
+    return Texture(_srgb_to_linear(texels).astype(np.float32), name=name)
 
 
 _MATERIAL_TAG = "shprobe-material-"
@@ -249,6 +373,21 @@ def _load_gltf(p: Path, default: Material) -> list[MeshPart]:
         raise SceneError(p, f"cannot read glTF ({type(exc).__name__}: {exc})") from None
 
     cache: dict[int, Material] = {}
+    textures: dict[int, Texture | None] = {}
+
+    def texture_of(f: dict, mat) -> Texture | None:
+        source, name = f["image"]
+        if source in textures:
+            return textures[source]
+        image = getattr(mat, "baseColorTexture", None)
+        if image is None:
+            _warn(p, f"material {f['name']!r}: baseColorTexture {name!r} cannot be read; using baseColorFactor alone")
+            texture = None
+        else:
+            texture = _decode_texture(p, image, f["name"], name, "baseColorFactor")
+        if source >= 0:
+            textures[source] = texture
+        return texture
 
     def material_of(geom) -> Material:
         mat = getattr(getattr(geom, "visual", None), "material", None)
@@ -258,28 +397,9 @@ def _load_gltf(p: Path, default: Material) -> list[MeshPart]:
         k = int(name[len(_MATERIAL_TAG) :])
         if k not in cache:
             f = fields[k]
-            base = f["base_color"]
-            if f["textured"]:
-                tex = getattr(mat, "baseColorTexture", None)
-                if tex is not None:
-                    texels = np.asarray(tex.convert("RGB"), dtype=np.float64) / 255.0
-                    mean = _srgb_to_linear(texels).reshape(-1, 3).mean(axis=0)
-                    base = base * mean
-                    warnings.warn(
-                        f"{p}: material {f['name']!r}: baseColorTexture reduced to its mean {np.round(base, 4).tolist()}",
-                        SceneWarning,
-                        stacklevel=4,
-                    )
-                else:
-                    warnings.warn(
-                        f"{p}: material {f['name']!r}: baseColorTexture could not be decoded (trimesh needs "
-                        "Pillow); using baseColorFactor alone",
-                        SceneWarning,
-                        stacklevel=4,
-                    )
             cache[k] = Material(
-                base_color=tuple(base), emission=tuple(f["emission"]), roughness=f["roughness"],
-                metallic=f["metallic"], name=f["name"],
+                base_color=tuple(f["base_color"]), emission=tuple(f["emission"]), roughness=f["roughness"],
+                metallic=f["metallic"], name=f["name"], texture=texture_of(f, mat) if f["image"] else None,
             )
         return cache[k]
 
@@ -290,6 +410,7 @@ def _trimesh_scene_parts(p: Path, loaded, material_of) -> list[MeshPart]:
     import trimesh
 
     parts = []
+    untextured: dict[int, Material] = {}
     for node in loaded.graph.nodes_geometry:
         transform, geom_name = loaded.graph[node]
         geom = loaded.geometry.get(geom_name)
@@ -301,8 +422,39 @@ def _trimesh_scene_parts(p: Path, loaded, material_of) -> list[MeshPart]:
         v = v @ t[:3, :3].T + t[:3, 3]
         if np.linalg.det(t[:3, :3]) < 0:
             f = f[:, ::-1]
-        parts.append(MeshPart(v, f, material_of(geom)))
+        mat, uvs = material_of(geom), None
+        if mat.texture is not None:
+            uvs = _corner_uvs(geom, f)
+            if uvs is None:
+                mat = _without_texture(p, mat, untextured)
+        parts.append(MeshPart(v, f, mat, uvs=uvs))
     return parts
+
+
+def _corner_uvs(geom, faces: np.ndarray) -> np.ndarray | None:
+    """``[T, 3, 2]`` uvs of each face's corners in the scene's convention (origin top-left), or None without usable uvs.
+
+    trimesh keeps uvs with OBJ's origin (bottom-left) for every format, turning glTF's as it loads them.
+    """
+    uv = getattr(getattr(geom, "visual", None), "uv", None)
+    if uv is None:
+        return None
+    uv = np.asarray(uv, dtype=np.float64)
+    if uv.ndim != 2 or uv.shape[0] != len(geom.vertices) or uv.shape[1] < 2 or not np.all(np.isfinite(uv[:, :2])):
+        return None
+    corners = uv[:, :2][faces]
+    corners[..., 1] = 1.0 - corners[..., 1]
+    return corners
+
+
+def _without_texture(p: Path, mat: Material, cache: dict[int, Material]) -> Material:
+    """The stand-in of a textured material on a mesh without uvs: its mean base colour, warned once."""
+    if id(mat) not in cache:
+        mean = mat.mean_base_color
+        _warn(p, f"material {mat.name!r}: has a base-colour texture but the mesh has no texture coordinates; "
+                 f"using the texture's mean colour {np.round(mean, 4).tolist()}")
+        cache[id(mat)] = dataclasses.replace(mat, base_color=tuple(mean), texture=None)
+    return cache[id(mat)]
 
 
 def _finite_vertices(p: Path, vertices) -> np.ndarray:
@@ -342,24 +494,87 @@ def _floats(p: Path, what: str, value) -> np.ndarray:
 def _load_obj(p: Path, default: Material) -> list[MeshPart]:
     _sniff_text(p, "OBJ")
     loaded = _trimesh_load(p, "obj")
+    declared = _declared_textures(p)
     cache: dict[int, Material] = {}
+    unused: dict[str, list[str]] = {}
 
     def material_of(geom) -> Material:
         mat = getattr(getattr(geom, "visual", None), "material", None)
         kw = getattr(mat, "kwargs", None)
-        if mat is None or kw is None or ("kd" not in kw and "ke" not in kw):
+        name = getattr(mat, "name", "") or ""
+        if mat is None or kw is None or not ({"kd", "ke"} & set(kw) or name in declared):
             return default
         if id(mat) not in cache:
-            name = getattr(mat, "name", "") or ""
-            kd = _floats(p, f"material {name!r} Kd", kw["kd"]) if "kd" in kw else np.asarray(default.base_color)
-            ke = _floats(p, f"material {name!r} Ke", kw["ke"]) if "ke" in kw else np.zeros(3)
-            cache[id(mat)] = Material(
-                base_color=tuple(np.clip(kd, 0.0, 1.0)), emission=tuple(np.maximum(ke, 0.0)),
-                roughness=default.roughness, metallic=default.metallic, name=name,
-            )
+            cache[id(mat)] = _mtl_material(p, mat, name, declared.get(name), default)
+            for note in _mtl_unused(kw):
+                unused.setdefault(note, []).append(name)
         return cache[id(mat)]
 
-    return _trimesh_scene_parts(p, loaded, material_of)
+    parts = _trimesh_scene_parts(p, loaded, material_of)
+    for note, names in unused.items():
+        _warn(p, f"material{'s' if len(names) > 1 else ''} {', '.join(map(repr, names))}: {note}")
+    return parts
+
+
+def _mtl_material(p: Path, mat, name: str, map_kd: str | None, default: Material) -> Material:
+    """The :class:`Material` of one MTL material (trimesh's ``SimpleMaterial``)."""
+    kw = mat.kwargs
+    image = getattr(mat, "image", None)
+    texture = None
+    if image is not None:
+        texture = _decode_texture(p, image, name, str(image.info.get("file_path") or map_kd), "Kd")
+    elif map_kd is not None:
+        _warn(p, f"material {name!r}: texture map_Kd {map_kd!r} cannot be read; using Kd alone")
+    plain = (1.0, 1.0, 1.0) if texture is not None else default.base_color
+    kd = _floats(p, f"material {name!r} Kd", kw["kd"]) if "kd" in kw else np.asarray(plain)
+    ke = _floats(p, f"material {name!r} Ke", kw["ke"]) if "ke" in kw else np.zeros(3)
+    if np.any(ke < 0.0):
+        raise SceneError(p, f"material {name!r}: Ke must be non-negative, got {ke.tolist()}")
+    return Material(
+        base_color=tuple(np.clip(kd, 0.0, 1.0)), emission=tuple(ke), roughness=default.roughness,
+        metallic=default.metallic, name=name, texture=texture,
+    )
+
+
+def _mtl_unused(kw: dict) -> list[str]:
+    """What of an MTL material light transport does not use, as warning notes."""
+    notes = []
+    try:
+        specular = "ks" in kw and float(np.max(np.asarray(kw["ks"], dtype=np.float64))) > 0.0
+    except (TypeError, ValueError):
+        specular = True
+    if specular:
+        notes.append("Ks/Ns (specular terms) are not used; transport is Lambertian with Kd")
+    if "map_ke" in kw:
+        notes.append("map_Ke (emission texture) is not used; Ke alone")
+    return notes
+
+
+_MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+(.+?)[ \t\r]*$", re.MULTILINE)
+
+
+def _declared_textures(p: Path) -> dict[str, str]:
+    """``{material: map_Kd file as written}`` from the MTL files an OBJ names.
+
+    trimesh drops a texture it cannot load without a word; this is what tells the loader one was asked for.
+    """
+    out: dict[str, str] = {}
+    for match in _MTLLIB.finditer(p.read_bytes()):
+        names = match.group(1).decode("utf-8", "replace")
+        libs = [names] if (p.parent / names).is_file() else names.split()
+        for lib in libs:
+            try:
+                text = (p.parent / lib).read_text(encoding="utf-8", errors="replace")
+            except OSError:
+                continue
+            current = None
+            for line in text.splitlines():
+                words = line.strip().split(None, 1)
+                if len(words) == 2 and words[0].lower() == "newmtl":
+                    current = words[1].strip()
+                elif len(words) == 2 and words[0].lower() == "map_kd" and current is not None:
+                    out[current] = words[1].strip()
+    return out
 
 
 def _sniff_text(p: Path, kind: str) -> None:
@@ -427,7 +642,7 @@ def scene_from_parts(
     ``source`` (a path) names the file in errors and warnings.
     """
     src = str(source)
-    pos_list, idx_list, mid_list, materials = [], [], [], []
+    pos_list, idx_list, mid_list, uv_list, materials = [], [], [], [], []
     mat_index: dict[int, int] = {}
     offset = 0
     for part in parts:
@@ -454,14 +669,15 @@ def scene_from_parts(
         pos_list.append(v)
         idx_list.append(f + offset)
         mid_list.append(lut[ids])
+        uv_list.append(np.zeros((len(f), 3, 2)) if part.uvs is None else np.asarray(part.uvs, np.float64).reshape(-1, 3, 2))
         offset += len(v)
     if not idx_list:
         raise SceneError(src, "contains no triangles")
     positions = np.concatenate(pos_list)
     indices = np.concatenate(idx_list)
     material_ids = np.concatenate(mid_list)
-    if np.abs(positions).max() >= np.finfo(np.float32).max:
-        raise SceneError(src, "vertex positions overflow float32")
+    uvs = np.concatenate(uv_list)
+    _check_coordinates(src, positions)
 
     p32 = positions.astype(np.float32).astype(np.float64)
     c = p32[indices]
@@ -473,9 +689,9 @@ def scene_from_parts(
     meta.setdefault("source", src)
     meta["degenerate_triangles_dropped"] = dropped
     if dropped:
-        warnings.warn(f"{src}: dropped {dropped} degenerate (zero-area) triangle(s)", SceneWarning, stacklevel=3)
+        _warn(src, f"dropped {dropped} degenerate (zero-area) triangle(s)")
         keep = ~degenerate
-        indices, material_ids = indices[keep], material_ids[keep]
+        indices, material_ids, uvs = indices[keep], material_ids[keep], uvs[keep]
         if len(indices) == 0:
             raise SceneError(src, f"contains no triangles (all {dropped} are degenerate)")
     # keep only the materials in use, in order of first use
@@ -484,13 +700,34 @@ def scene_from_parts(
     remap[used] = np.arange(len(used))
     materials = [materials[k] for k in used]
     material_ids = remap[material_ids]
+    textured = any(m.texture is not None for m in materials)
     try:
         return Scene(
             positions.astype(np.float32), indices.astype(np.int32), material_ids.astype(np.int32), materials,
-            environment=environment, sun=sun, name=name, metadata=meta,
+            environment=environment, sun=sun, name=name, metadata=meta, uvs=uvs.astype(np.float32) if textured else None,
         )
     except InvalidArgumentError as exc:
         raise SceneError(src, str(exc)) from None
+
+
+def _check_coordinates(src: str, positions: np.ndarray) -> None:
+    """Refuse coordinates float32 cannot trace accurately (the limits of the module docstring)."""
+    big = float(np.abs(positions).max())
+    if big > MAX_COORDINATE:
+        raise SceneError(src, f"a vertex coordinate of magnitude {big:.3g} m exceeds the limit of {MAX_COORDINATE:.0e} m "
+                              "for float32 tracing (is the unit scale right?)")
+    lo = np.array([positions[:, k].min() for k in range(3)])
+    hi = np.array([positions[:, k].max() for k in range(3)])
+    extent = float(np.linalg.norm(hi - lo))
+    if extent < MIN_EXTENT:
+        raise SceneError(src, f"the scene is only {extent:.3g} m across, below the smallest extent of "
+                              f"{MIN_EXTENT:g} m (is the unit scale right?)")
+    spacing = float(np.spacing(np.float32(big)))
+    offset = RAY_OFFSET_FRACTION * extent
+    if OFFSET_SPACINGS * spacing > offset:
+        raise SceneError(src, f"the scene is {extent:.3g} m across but lies {big:.3g} m from the origin, where float32 "
+                              f"resolves only {spacing:.3g} m: too coarse for the ray offset of {offset:.3g} m; move it "
+                              "nearer the origin (a manifest's [[mesh]] translation)")
 
 
 # ---------------------------------------------------------------- manifest
@@ -572,18 +809,22 @@ class _Keys:
             raise SceneError(self.path, f"unknown key '{self.key(unknown[0])}'")
 
 
-def _material_fields(keys: _Keys, base: Material | None = None) -> Material:
+def _material_fields(keys: _Keys, base: Material | None = None, *, name: str | None = None) -> Material:
+    """A :class:`Material` of ``base``'s fields (its texture included) updated by the table ``keys``.
+
+    ``name`` replaces ``base``'s name unless the table gives one.
+    """
     base = base or Material()
     fields = dict(
         base_color=keys.vector("base_color", 3, list(base.base_color)),
         emission=keys.vector("emission", 3, list(base.emission)),
         roughness=keys.number("roughness", base.roughness),
         metallic=keys.number("metallic", base.metallic),
-        name=keys.string("name", base.name),
+        name=keys.string("name", base.name if name is None else name),
     )
     keys.done()
     try:
-        return Material(**fields)
+        return Material(**fields, texture=base.texture)
     except InvalidArgumentError as exc:
         raise keys.error(exc.argument, exc.problem) from None
 
@@ -656,7 +897,8 @@ def load_manifest(path: str | os.PathLike) -> Scene:
             mat4[:3, :3] = _euler_xyz_deg(r) @ np.diag(s)
             mat4[:3, 3] = t
         override = mk.table_of("material")
-        override_mat = _material_fields(override, default) if override else None
+        # named after the mesh it replaces every material of, unless it names itself
+        override_mat = _material_fields(override, default, name=f"mesh[{k}] {Path(rel).name}") if override else None
         by_name = mk.table_of("materials")
         name_overrides: dict[str, _Keys] = {}
         if by_name:
@@ -686,8 +928,9 @@ def load_manifest(path: str | os.PathLike) -> Scene:
         for part in mesh_parts:
             v = part.positions @ full[:3, :3].T + full[:3, 3]
             f = part.indices[:, ::-1] if flip else part.indices
+            uvs = part.uvs[:, ::-1] if flip and part.uvs is not None else part.uvs
             face = None if part.face_materials is None else [overridden(m) for m in part.face_materials]
-            parts.append(MeshPart(v, f, overridden(part.material), face, part.face_material_ids))
+            parts.append(MeshPart(v, f, overridden(part.material), face, part.face_material_ids, uvs))
 
     environment = None
     ek = top.table_of("environment")

@@ -8,9 +8,10 @@ itself, from those tables.
 
 Transport (as :mod:`shprobe.scene` defines it)
 -----------------------------------------------
-* Two-sided Lambertian surfaces of albedo ``base_color * (1 - metallic)`` (geometric
-  normals, no interpolation), two-sided emissive triangles, a lat-long environment, a sun
-  disc of uniform radiance.
+* Two-sided Lambertian surfaces of albedo ``base_color * texture(uv) * (1 - metallic)``
+  (geometric normals, no interpolation; textures sampled at the hit's ``uv`` by
+  :meth:`shprobe.scene.Texture.sample`, bilinear with REPEAT wrapping, the bake's rule),
+  two-sided emissive triangles, a lat-long environment, a sun disc of uniform radiance.
 * At every surface vertex: next-event estimation of **each** light type present (one
   sample each of the emitter list, the environment and the sun), and one cosine-weighted
   BSDF sample whose hits on emitters, the environment or the sun cone are weighted against
@@ -415,6 +416,7 @@ class PreparedScene:
         self.offset = OFFSET_SCALE * size
         self.embree = None
         self.emitters = None
+        self.textured = False
         if t_count:
             from embreex import rtcore_scene as rtcs
             from embreex.mesh_construction import TriangleMesh
@@ -427,17 +429,21 @@ class PreparedScene:
             #: The same, ``[3, T]`` float32, for the tracer.
             self.normals = _soa(self.normal)
             mats = scene.materials
-            albedo = np.array([m.diffuse_albedo for m in mats], dtype=np.float64).reshape(-1, 3)
+            albedo = np.array([m.albedo_factor for m in mats], dtype=np.float64).reshape(-1, 3)
             emission = np.array([m.emission for m in mats], dtype=np.float64).reshape(-1, 3)
             #: ``[T + 1]`` material of each triangle; entry ``-1`` (Embree's miss) is an extra black material.
             self.triangle_material = np.full(t_count + 1, len(mats), np.intp)
             self.triangle_material[:t_count] = np.asarray(scene.material_ids, dtype=np.intp)
-            #: ``[3, M + 1]`` float32 albedo and emission of each material (and the black one).
+            #: ``[3, M + 1]`` float32 albedo (before any texture) and emission of each material (and the black one).
             self.material_albedo = _soa(np.concatenate([albedo, np.zeros((1, 3))]))
             self.material_emission = _soa(np.concatenate([emission, np.zeros((1, 3))]))
             #: ``[M + 1]`` whether a material scatters (non-zero albedo) or emits.
             self.material_scatters = np.concatenate([albedo.max(axis=1) > 0.0, [False]])
             self.material_emits = np.concatenate([emission.max(axis=1) > 0.0, [False]])
+            #: ``(material, texture)`` of each textured material; ``[T, 3, 2]`` float64 corner uvs (None: untextured).
+            self.material_textures = [(k, m.texture) for k, m in enumerate(mats) if m.texture is not None]
+            self.textured = bool(self.material_textures)
+            self.uvs = np.asarray(scene.uvs, dtype=np.float64) if self.textured else None
             self.embree = rtcs.EmbreeScene()
             TriangleMesh(self.embree, np.ascontiguousarray(pos, dtype=np.float32), np.ascontiguousarray(idx, dtype=np.int32))
             # The first query commits (builds the BVH); do it here, not racing in the pool.
@@ -514,18 +520,33 @@ class _Tracer:
 
     # -- Embree queries ------------------------------------------------------------------
 
-    def intersect(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(triangle [N] (-1 on a miss), miss [N] bool, t [N] float32)`` of the closest hits of ``[3, N]`` rays."""
+    def intersect(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(triangle [N] (-1 on a miss), miss [N] bool, t [N] float32, bary [2, N] float32)`` of the
+        closest hits of ``[3, N]`` rays; ``bary`` is Embree's ``(u, v)``, the weights of corners 1 and 2."""
         n = o.shape[1]
         if self.embree is None or n == 0:
-            return np.full(n, -1, np.intp), np.ones(n, bool), np.full(n, np.inf, _F32)
+            return np.full(n, -1, np.intp), np.ones(n, bool), np.full(n, np.inf, _F32), np.zeros((2, n), _F32)
         o32, d32 = _aos([o]), _aos([d])
         self._count("intersect", o32, d32, None)
         r = self.embree.run(o32, d32, output=1)
         tri = r["primID"].astype(np.intp)
         miss = r["geomID"] < 0
         np.copyto(tri, -1, where=miss)
-        return tri, miss, r["tfar"]
+        return tri, miss, r["tfar"], np.stack([r["u"], r["v"]])
+
+    def texture_albedo(self, weight: np.ndarray, tri: np.ndarray, mat: np.ndarray, bary: np.ndarray) -> None:
+        """Multiply ``weight [3, K]`` in place by the texture of each hit's material at its ``uv``.
+
+        ``tri, mat [K]`` are the hits' triangles and materials, ``bary [2, K]`` their barycentrics.
+        """
+        for k, texture in self.material_textures:
+            rows = np.flatnonzero(mat == k)
+            if rows.size == 0:
+                continue
+            c = self.uvs[tri[rows]]  # [R, 3, 2]
+            b1, b2 = bary[0, rows].astype(np.float64), bary[1, rows].astype(np.float64)
+            uv = c[:, 0] * (1.0 - b1 - b2)[:, None] + c[:, 1] * b1[:, None] + c[:, 2] * b2[:, None]
+            weight[:, rows] *= texture.sample(uv).T.astype(_F32)
 
     def occluded(self, o32: np.ndarray, d32: np.ndarray, tmax: np.ndarray | None) -> np.ndarray:
         """Whether anything lies along each ``[N, 3]`` float32 ray before ``tmax`` (infinity when None) ``[N]`` bool."""
@@ -792,7 +813,7 @@ class _Tracer:
         at_infinity = self.env is not None or self.sun is not None
         emitters = self.emitters is not None
         while rows.size:
-            tri, miss, t = self.intersect(o, d)
+            tri, miss, t, bary = self.intersect(o, d)
             if at_infinity:
                 gone = np.flatnonzero(miss)
                 if gone.size:
@@ -816,6 +837,8 @@ class _Tracer:
             if live.size < rows.size:
                 rows, keys, tri, mat, t = rows[live], keys[live], tri[live], mat[live], t[live]
                 beta, o, d = _gather(beta, live), _gather(o, live), _gather(d, live)
+                if self.textured:
+                    bary = _gather(bary, live)
             x = d * t
             x += o
             ng = _gather(self.normals, tri)
@@ -823,6 +846,8 @@ class _Tracer:
             np.negative(flip, out=flip)
             ng *= flip
             weight = _gather(self.material_albedo, mat)
+            if self.textured:
+                self.texture_albedo(weight, tri, mat, bary)
             weight *= beta  # throughput times albedo
             origin = ng * _F32(self.offset)
             origin += x  # every ray leaving a Lambertian vertex leaves on the normal's side

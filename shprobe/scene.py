@@ -11,14 +11,26 @@ Triangles: ``positions [vertex_count, 3]`` float32 metres in the frame of
 counter-clockwise front faces, one material index per triangle. A scene has at least one
 triangle (the loaders refuse empty meshes; ``wp.Mesh`` must never see zero triangles).
 
+Per-corner texture coordinates (``uvs [triangle_count, 3, 2]`` float32, optional) are in
+the image convention of glTF: ``(0, 0)`` is the top-left corner of the image, ``v`` grows
+downwards (row ``v * height``); the OBJ loader turns OBJ's bottom-left origin into it.
+
 Light transport model
 ---------------------
-Surfaces are Lambertian with albedo ``base_color * (1 - metallic)`` plus emission
+Surfaces are Lambertian with albedo ``base_color * texture(uv) * (1 - metallic)`` plus emission
 ``emission`` (radiance, W/(sr m^2), the same in every direction of the front hemisphere
 and the back one: **emitters are two-sided**, and so is the Lambertian reflection).
 ``roughness`` and ``metallic`` are used only when shading query points (the shading
 stage), never in the bake or the reference's transport; ``metallic`` only darkens the
 transport albedo.
+
+Base-colour textures (:class:`Texture`) hold linear RGB texels (8-bit sRGB files are
+decoded by the loaders). A lookup at ``(u, v)`` is **bilinear with REPEAT wrapping** on
+both axes: ``u`` and ``v`` are first reduced to ``[0, 1)`` (``u - floor(u)``), then texel
+centres sit at ``((i + 0.5) / W, (j + 0.5) / H)``, row ``j = 0`` at the top. The ``uv`` of a
+point on a triangle interpolates its corners' ``uvs`` linearly in the barycentrics. The
+Warp bake (:func:`shprobe.kernels.scene.surface_albedo_at`) and the Embree reference
+(:meth:`Texture.sample`) use this same rule, in float32 and float64.
 
 Lights
 ------
@@ -50,6 +62,7 @@ import functools
 import hashlib
 import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -57,7 +70,7 @@ from . import conventions as cv
 from ._arrays import check_array
 from .errors import InvalidArgumentError
 
-__all__ = ["Material", "EnvironmentLight", "Sun", "EmissiveTriangles", "Scene", "orthonormal_frame"]
+__all__ = ["Texture", "Material", "EnvironmentLight", "Sun", "EmissiveTriangles", "Scene", "orthonormal_frame"]
 
 
 def orthonormal_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,6 +116,68 @@ def _rgb(name: str, value, *, nonnegative: bool = True) -> tuple[float, float, f
     return tuple(float(x) for x in a)
 
 
+def bilinear_repeat(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup ``[N, C]`` float64 of ``image [H, W, C]`` at ``uv [N, 2]``, wrapping (REPEAT) on both axes.
+
+    ``(0, 0)`` is the top-left corner of the image; texel ``(j, i)`` has its centre at
+    ``((i + 0.5) / W, (j + 0.5) / H)``.
+    """
+    img = np.asarray(image, dtype=np.float64)
+    h, w = img.shape[:2]
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    x = (uv[:, 0] - np.floor(uv[:, 0])) * w - 0.5
+    y = (uv[:, 1] - np.floor(uv[:, 1])) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    i0 = np.mod(x0.astype(np.int64), w)
+    j0 = np.mod(y0.astype(np.int64), h)
+    i1, j1 = np.mod(i0 + 1, w), np.mod(j0 + 1, h)
+    top = img[j0, i0] * (1.0 - fx) + img[j0, i1] * fx
+    bottom = img[j1, i0] * (1.0 - fx) + img[j1, i1] * fx
+    return top * (1.0 - fy) + bottom * fy
+
+
+@dataclass(eq=False)
+class Texture:
+    """A base-colour texture: linear RGB texels in [0, 1], row 0 at the top of the image."""
+
+    image: np.ndarray = field(repr=False)
+    """``[H, W, 3]`` float32 linear RGB (the loaders decode 8-bit sRGB files)."""
+    name: str = ""
+
+    def __post_init__(self):
+        img = check_array("image", self.image, shape=(None, None, 3), dtype=np.float32)
+        if img.shape[0] < 1 or img.shape[1] < 1:
+            raise InvalidArgumentError("image", f"must have at least one texel, got shape {list(img.shape)}")
+        if img.min() < 0.0 or img.max() > 1.0:
+            raise InvalidArgumentError("image", "texels must lie in [0, 1] (linear albedo)")
+        self.image = np.ascontiguousarray(img)
+        self.name = str(self.name)
+
+    @property
+    def height(self) -> int:
+        return int(self.image.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.image.shape[1])
+
+    @functools.cached_property
+    def mean(self) -> np.ndarray:
+        """``[3]`` float64 mean texel (the colour a lookup averages to over one repeat)."""
+        return self.image.astype(np.float64).reshape(-1, 3).mean(axis=0)
+
+    def sample(self, uv) -> np.ndarray:
+        """Linear RGB ``[N, 3]`` float64 at ``uv [N, 2]`` (bilinear, REPEAT; see the module docstring)."""
+        return bilinear_repeat(self.image, check_array("uv", uv, shape=(None, 2), dtype=np.float64))
+
+    @functools.cached_property
+    def digest(self) -> str:
+        """sha256 hex digest of the texels (what :meth:`Scene.fingerprint` hashes)."""
+        return hashlib.sha256(np.ascontiguousarray(self.image, dtype="<f4").tobytes()
+                              + json.dumps(list(self.image.shape)).encode()).hexdigest()
+
+
 @dataclass
 class Material:
     """A surface material."""
@@ -116,6 +191,8 @@ class Material:
     metallic: float = 0.0
     """Metalness in [0, 1]; transport uses albedo ``base_color * (1 - metallic)``."""
     name: str = ""
+    texture: Texture | None = None
+    """Optional base-colour texture: the base colour at a point is ``base_color * texture(uv)``."""
 
     def __post_init__(self):
         self.base_color = _rgb("base_color", self.base_color)
@@ -128,11 +205,25 @@ class Material:
                 raise InvalidArgumentError(key, f"must lie in [0, 1], got {value}")
             setattr(self, key, value)
         self.name = str(self.name)
+        if self.texture is not None and not isinstance(self.texture, Texture):
+            raise InvalidArgumentError("texture", f"must be a Texture or None, got {type(self.texture).__name__}")
+
+    @property
+    def albedo_factor(self) -> np.ndarray:
+        """``[3]`` ``base_color * (1 - metallic)``: the transport albedo, before any texture multiplies it."""
+        return np.asarray(self.base_color, dtype=np.float64) * (1.0 - float(self.metallic))
+
+    @property
+    def mean_base_color(self) -> np.ndarray:
+        """``[3]`` base colour averaged over the texture (``base_color`` when untextured)."""
+        c = np.asarray(self.base_color, dtype=np.float64)
+        return c if self.texture is None else c * self.texture.mean
 
     @property
     def diffuse_albedo(self) -> np.ndarray:
-        """The Lambertian albedo light transport uses, ``[3]``."""
-        return np.asarray(self.base_color, dtype=np.float64) * (1.0 - float(self.metallic))
+        """The Lambertian albedo light transport uses, ``[3]`` (averaged over the texture, if any)."""
+        a = self.albedo_factor
+        return a if self.texture is None else a * self.texture.mean
 
     @property
     def is_emissive(self) -> bool:
@@ -145,6 +236,7 @@ class Material:
             "emission": list(self.emission),
             "roughness": self.roughness,
             "metallic": self.metallic,
+            **({"texture": self.texture.digest} if self.texture is not None else {}),
         }
 
 
@@ -493,6 +585,10 @@ class Scene:
     sun: Sun | None = None
     name: str = ""
     metadata: dict = field(default_factory=dict)
+    uvs: np.ndarray | None = None
+    """``[triangle_count, 3, 2]`` float32 texture coordinates of each triangle's corners
+    (origin at the image's top-left, see the module docstring), or None. Required when a
+    material has a texture; read only on triangles of textured materials."""
 
     def __post_init__(self):
         self.positions = np.ascontiguousarray(check_array("positions", self.positions, shape=(None, 3), dtype=np.float32))
@@ -517,6 +613,45 @@ class Scene:
             raise InvalidArgumentError("environment", "must be an EnvironmentLight or None")
         if self.sun is not None and not isinstance(self.sun, Sun):
             raise InvalidArgumentError("sun", "must be a Sun or None")
+        self._check_uvs()
+
+    def _check_uvs(self) -> None:
+        if self.uvs is not None:
+            uvs = check_array("uvs", self.uvs, shape=(self.triangle_count, 3, 2), dtype=np.float32)
+            self.uvs = np.ascontiguousarray(uvs)
+        textured = [m.name or f"[{k}]" for k, m in enumerate(self.materials) if m.texture is not None]
+        if textured and self.uvs is None:
+            raise InvalidArgumentError("uvs", f"material {textured[0]!r} has a texture but the scene has no uvs")
+
+    @property
+    def textures(self) -> list[Texture]:
+        """The distinct textures of the materials, in material order (empty when untextured)."""
+        out: dict[int, Texture] = {}
+        for m in self.materials:
+            if m.texture is not None:
+                out.setdefault(id(m.texture), m.texture)
+        return list(out.values())
+
+    def albedo_at(self, triangles, barycentrics) -> np.ndarray:
+        """Transport albedo ``[N, 3]`` float64 at points on ``triangles [N]``, textures included.
+
+        ``barycentrics [N, 2]`` are ``(b1, b2)``, the weights of corners 1 and 2: the point is
+        ``(1 - b1 - b2) p0 + b1 p1 + b2 p2`` (Embree's ``u, v``).
+        """
+        t = check_array("triangles", triangles, shape=(None,), dtype=np.int64)
+        b = check_array("barycentrics", barycentrics, shape=(len(t), 2), dtype=np.float64)
+        if t.size and (t.min() < 0 or t.max() >= self.triangle_count):
+            raise InvalidArgumentError("triangles", f"must lie in [0, {self.triangle_count})")
+        mids = self.material_ids[t]
+        out = np.array([m.albedo_factor for m in self.materials])[mids]
+        for k, m in enumerate(self.materials):
+            rows = np.flatnonzero(mids == k)
+            if m.texture is None or rows.size == 0:
+                continue
+            c = self.uvs[t[rows]].astype(np.float64)  # [K, 3, 2]
+            w = np.stack([1.0 - b[rows, 0] - b[rows, 1], b[rows, 0], b[rows, 1]], axis=1)
+            out[rows] *= m.texture.sample(np.einsum("kc,kcj->kj", w, c))
+        return out
 
     @property
     def triangle_count(self) -> int:
@@ -545,8 +680,36 @@ class Scene:
         return lo, hi
 
     @property
+    def is_dark(self) -> bool:
+        """True when nothing lights the scene: no emitter with positive emission, no
+        environment with positive radiance and no sun with positive irradiance."""
+        env = self.environment
+        env_lit = env is not None and env.intensity > 0.0 and float(env.image.max()) > 0.0
+        sun_lit = self.sun is not None and max(self.sun.irradiance) > 0.0
+        return not (len(self.emitters) > 0 or env_lit or sun_lit)
+
+    def light_sources(self) -> str:
+        """What lights the scene, in one line: e.g. ``"2 emissive triangles, environment 'sky.exr', sun"``.
+
+        An environment or sun that gives no light is listed as such (``"environment (black)"``);
+        ``"none"`` when there is no light at all (see :attr:`is_dark`).
+        """
+        parts = []
+        n = len(self.emitters)
+        if n:
+            parts.append(f"{n} emissive triangle{'' if n == 1 else 's'}")
+        env = self.environment
+        if env is not None:
+            dark = not (env.intensity > 0.0 and float(env.image.max()) > 0.0)
+            label = f" {Path(env.name).name!r}" if env.name else ""  # a file's name, not its whole path
+            parts.append(f"environment{label}{' (black)' if dark else ''}")
+        if self.sun is not None:
+            parts.append("sun" + (" (zero irradiance)" if max(self.sun.irradiance) <= 0.0 else ""))
+        return ", ".join(parts) or "none"
+
+    @property
     def triangle_albedo(self) -> np.ndarray:
-        """``[triangle_count, 3]`` float64 transport albedo of each triangle."""
+        """``[triangle_count, 3]`` float64 transport albedo of each triangle (averaged over textures)."""
         return np.array([m.diffuse_albedo for m in self.materials])[self.material_ids]
 
     @property
@@ -572,6 +735,8 @@ class Scene:
         put("indices", np.ascontiguousarray(self.indices, dtype="<i4").tobytes())
         put("material_ids", np.ascontiguousarray(self.material_ids, dtype="<i4").tobytes())
         put("materials", json.dumps([m.to_dict() for m in self.materials], sort_keys=True).encode())
+        if self.uvs is not None and self.textures:
+            put("uvs", np.ascontiguousarray(self.uvs, dtype="<f4").tobytes())
         if self.environment is not None:
             env = self.environment
             put("env.image", np.ascontiguousarray(env.image, dtype="<f4").tobytes())
@@ -609,6 +774,7 @@ class Scene:
                 f"  [{k}] {m.name or '(unnamed)'}: triangles {int(counts[k])}, "
                 f"base_color {[round(c, 4) for c in m.base_color]}, emission {[round(c, 4) for c in m.emission]}, "
                 f"roughness {m.roughness:.3g}, metallic {m.metallic:.3g}"
+                + (f", texture {m.texture.name or '(image)'} {m.texture.width}x{m.texture.height}" if m.texture else "")
             )
         em = self.emitters
         if len(em):

@@ -345,3 +345,35 @@ def test_relocate_kernel_matches_numpy_rule(rng):
     assert list(exp_inside[active]) == [0, 1, 1, 0, 1]
     assert not np.allclose(exp_off[1], start_offsets[1])  # moved
     np.testing.assert_allclose(exp_off[3], start_offsets[3])  # rejected: too far
+
+
+# -- textures at hit points ------------------------------------------------------------------
+
+
+def test_bake_samples_textures_as_the_reference_does(tmp_path):
+    """Probes just above the checkers of a textured quad in a constant sky: the bake's SH agree with the
+    Embree reference's, and the texture matters (the mean colour's reference disagrees)."""
+    import dataclasses
+
+    from conftest import z_limit
+    from _textured import checker_texels, write_obj_quad
+
+    from shprobe import ProbeGrid, reference
+    from shprobe.bake import bake
+    from shprobe.loaders import load_scene
+
+    write_obj_quad(tmp_path, checker_texels([(230, 40, 20), (20, 90, 240)]), kd=(0.9, 0.9, 0.9))
+    (tmp_path / "s.toml").write_text('[[mesh]]\npath = "quad.obj"\n[environment]\ncolor = [1.0, 1.5, 0.5]\n')
+    scene = load_scene(tmp_path / "s.toml")
+    grid = ProbeGrid(origin=(-0.5, 0.15, -0.5), spacing=(1.0, 1.0, 1.0), resolution=(2, 1, 2))  # one per checker
+    vol = bake(scene, grid, rays_per_probe=4096, rays_per_pass=32, bounces=2, order=1, seed=9)
+    ref = reference.probe_sh(scene, vol.positions(), order=1, spp=8192, seed=4, max_depth=3)
+    combined = np.sqrt(vol.standard_error.astype(np.float64) ** 2 + ref.stderr**2)
+    z = (vol.coefficients - ref.mean) / combined
+    assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
+    assert 0.3 < np.mean(z**2) < 2.0
+    (mat,) = scene.materials
+    flat = dataclasses.replace(scene, materials=[dataclasses.replace(mat, base_color=tuple(mat.mean_base_color),
+                                                                    texture=None)], uvs=None)
+    mean_ref = reference.probe_sh(flat, vol.positions(), order=1, spp=8192, seed=4, max_depth=3)
+    assert np.abs((vol.coefficients - mean_ref.mean) / combined).max() > 10

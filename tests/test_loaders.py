@@ -13,9 +13,13 @@ from trimesh.visual import TextureVisuals
 from trimesh.visual.material import PBRMaterial
 
 import shprobe
-from shprobe.errors import SceneError, ShprobeError
+from shprobe.errors import InvalidArgumentError, SceneError, ShprobeError
 from shprobe.imageio import write_exr
-from shprobe.loaders import SceneWarning, _pack_glb, _read_gltf_json, load_scene
+from shprobe.loaders import (MAX_COORDINATE, OFFSET_SPACINGS, RAY_OFFSET_FRACTION, SceneWarning, _pack_glb,
+                             _read_gltf_json, load_scene)
+
+from _textured import (quad_point, srgb_to_linear, top_half_texels, write_gltf_quad, write_glb_quad_trimesh,
+                       write_obj_quad)
 
 
 def _patch_glb(path, patch):
@@ -90,21 +94,244 @@ def test_glb_round_trip(tmp_path):
     np.testing.assert_allclose(scene.bounds[1], [3.1, 2.1, 0.5], atol=1e-6)
 
 
-def test_glb_base_color_texture_is_averaged(tmp_path):
-    Image = pytest.importorskip("PIL.Image", reason="trimesh decodes glTF textures with Pillow")
-    texels = np.zeros((4, 4, 3), np.uint8)
-    texels[:, :2] = 255  # half white, half black: linear mean 0.5
-    textured = PBRMaterial(name="checker", baseColorFactor=[1.0, 0.5, 1.0, 1.0], metallicFactor=0.0,
-                           baseColorTexture=Image.fromarray(texels))
-    plane = trimesh.Trimesh(vertices=[[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]],
-                            faces=[[0, 2, 1], [0, 3, 2]], process=False)
-    plane.visual = TextureVisuals(uv=[[0, 0], [1, 0], [1, 1], [0, 1]], material=textured)
-    path = tmp_path / "plane.glb"
-    path.write_bytes(trimesh.Scene(plane).export(file_type="glb"))
-    with pytest.warns(SceneWarning, match="baseColorTexture reduced to its mean"):
+# ------------------------------------------------------------------ textures
+
+RED, BLUE = (255, 0, 0), (0, 0, 255)
+
+
+def _albedo_at_raw_uv(scene, u, v):
+    """The scene's albedo where the file's raw texture coordinates are ``(u, v)`` (found by a ray down onto the quad)."""
+    x = quad_point(u, v)
+    tri = int(np.argmin([np.linalg.norm(scene.positions[t].mean(axis=0) - x) for t in scene.indices]))
+    c = scene.positions[scene.indices[tri]].astype(np.float64)
+    # barycentrics (b1, b2) of x in triangle tri
+    b = np.linalg.lstsq(np.stack([c[1] - c[0], c[2] - c[0]], axis=1), x - c[0], rcond=None)[0]
+    assert np.all(b >= -1e-9) and b.sum() <= 1 + 1e-9, "the point is not in the triangle"
+    return scene.albedo_at([tri], [b])[0]
+
+
+@pytest.mark.parametrize("writer", ["gltf", "obj"])
+def test_texture_top_half_lands_where_the_format_says(tmp_path, writer):
+    """The same raw texture coordinates, (0, 0) at the quad's z = -1 corner and v = 1 at z = +1: glTF's
+    origin is the image's top-left, so red (the image's top half) lands at z < 0; OBJ's is the bottom-left,
+    so red lands at z > 0."""
+    texels = top_half_texels(RED, BLUE)
+    path = write_gltf_quad(tmp_path, texels) if writer == "gltf" else write_obj_quad(tmp_path, texels)
+    scene = load_scene(path)
+    near, far = _albedo_at_raw_uv(scene, 0.5, 0.25), _albedo_at_raw_uv(scene, 0.5, 0.75)  # z = -0.5 and z = +0.5
+    red_side, blue_side = (near, far) if writer == "gltf" else (far, near)
+    np.testing.assert_allclose(red_side, [1.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(blue_side, [0.0, 0.0, 1.0], atol=1e-6)
+    assert quad_point(0.5, 0.25)[2] < 0 < quad_point(0.5, 0.75)[2]
+
+
+def test_trimesh_written_glb_keeps_obj_orientation(tmp_path):
+    """trimesh takes uvs in OBJ's convention and flips them into a GLB: the texture lands as the OBJ's does."""
+    texels = top_half_texels(RED, BLUE)
+    scene = load_scene(write_glb_quad_trimesh(tmp_path / "q.glb", texels))
+    np.testing.assert_allclose(_albedo_at_raw_uv(scene, 0.5, 0.75), [1.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(_albedo_at_raw_uv(scene, 0.5, 0.25), [0.0, 0.0, 1.0], atol=1e-6)
+
+
+@pytest.mark.parametrize("writer", ["gltf", "obj"])
+def test_texture_is_srgb_decoded_and_multiplies_the_factor(tmp_path, writer):
+    texels = np.random.default_rng(4).integers(0, 256, size=(4, 8, 3), dtype=np.uint8)
+    factor = (0.5, 0.8, 1.0)
+    path = (write_gltf_quad(tmp_path, texels, factor=factor + (1.0,)) if writer == "gltf"
+            else write_obj_quad(tmp_path, texels, kd=factor))
+    scene = load_scene(path)
+    (mat,) = scene.materials
+    np.testing.assert_allclose(mat.base_color, factor)
+    np.testing.assert_allclose(mat.texture.image, srgb_to_linear(texels / 255.0), atol=1e-7)
+    np.testing.assert_allclose(mat.mean_base_color, np.asarray(factor) * srgb_to_linear(texels / 255.0).mean(axis=(0, 1)),
+                               rtol=1e-6)
+    # at a texel centre the lookup is that texel (times the factor)
+    j, i = 1, 5
+    u = (i + 0.5) / 8
+    v_image = (j + 0.5) / 4
+    raw_v = v_image if writer == "gltf" else 1.0 - v_image
+    np.testing.assert_allclose(_albedo_at_raw_uv(scene, u, raw_v), np.asarray(factor) * srgb_to_linear(texels[j, i] / 255.0),
+                               rtol=1e-6)
+
+
+def test_texture_without_uvs_uses_its_mean_once(tmp_path):
+    texels = top_half_texels(RED, BLUE)
+    write_obj_quad(tmp_path, texels, kd=(1.0, 0.5, 0.5), with_vt=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = load_scene(tmp_path / "quad.obj")
+    notes = [str(w.message) for w in caught if issubclass(w.category, SceneWarning)]
+    assert len(notes) == 1 and "no texture coordinates" in notes[0] and "'tex'" in notes[0], notes
+    assert scene.uvs is None and scene.materials[0].texture is None
+    np.testing.assert_allclose(scene.materials[0].base_color, [0.5, 0.0, 0.25])  # (red + blue) / 2 times Kd
+
+
+def test_unreadable_texture_uses_the_factor_once(tmp_path):
+    write_obj_quad(tmp_path, None, kd=(0.3, 0.4, 0.5), map_kd="missing.png")
+    with pytest.warns(SceneWarning, match="map_Kd 'missing.png' cannot be read; using Kd alone") as caught:
+        scene = load_scene(tmp_path / "quad.obj")
+    assert sum(issubclass(w.category, SceneWarning) for w in caught) == 1
+    assert scene.materials[0].texture is None and scene.uvs is None
+    np.testing.assert_allclose(scene.materials[0].base_color, [0.3, 0.4, 0.5])
+    # a glTF whose image is corrupt
+    path = write_gltf_quad(tmp_path, top_half_texels(RED, BLUE), factor=(0.2, 0.3, 0.4, 1.0))
+    (tmp_path / "tex.png").write_bytes((tmp_path / "tex.png").read_bytes()[:40])
+    with pytest.warns(SceneWarning, match="'tex'.*using baseColorFactor alone"):
         scene = load_scene(path)
-    # trimesh's glTF writer stores the factor through 8 bits (0.5 -> 128/255)
-    np.testing.assert_allclose(scene.materials[0].base_color, [0.5, 0.25, 0.5], atol=0.5 / 255)
+    assert scene.materials[0].texture is None
+    np.testing.assert_allclose(scene.materials[0].base_color, [0.2, 0.3, 0.4])
+
+
+def test_gltf_sampler_and_emissive_texture_not_honoured_are_warned(tmp_path):
+    sampler = {"magFilter": 9728, "wrapS": 33071, "wrapT": 10497}
+    path = write_gltf_quad(tmp_path, top_half_texels(RED, BLUE), sampler=sampler)
+    header = json.loads(path.read_text())
+    header["materials"][0]["emissiveTexture"] = {"index": 0}
+    path.write_text(json.dumps(header))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = load_scene(path)
+    notes = " | ".join(str(w.message) for w in caught if issubclass(w.category, SceneWarning))
+    assert "REPEAT is used" in notes and "NEAREST" in notes and "emissiveTexture is not used" in notes, notes
+    assert scene.materials[0].texture is not None
+
+
+def test_manifest_keeps_textures_and_mirrors_uvs(tmp_path):
+    write_obj_quad(tmp_path, top_half_texels(RED, BLUE))
+    (tmp_path / "s.toml").write_text('[[mesh]]\npath = "quad.obj"\nscale = [-1, 1, 1]\n'
+                                     '[mesh.materials]\ntex = { base_color = [0.5, 0.5, 0.5] }\n')
+    scene = load_scene(tmp_path / "s.toml")
+    (mat,) = scene.materials
+    assert mat.name == "tex" and mat.texture is not None
+    assert np.all(scene.triangle_normals[:, 1] > 0.99)  # the mirror flipped the winding back to +y
+    # x -> -x maps the quad onto itself; the texture's halves stay on their z sides
+    np.testing.assert_allclose(_albedo_at_raw_uv(scene, 0.5, 0.75), [0.5, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(_albedo_at_raw_uv(scene, 0.5, 0.25), [0.0, 0.0, 0.5], atol=1e-6)
+
+
+# ------------------------------------------------------------------ MTL and glTF fields not used or refused
+
+
+def test_mtl_specular_terms_are_warned_once_per_file(tmp_path):
+    (tmp_path / "m.mtl").write_text("newmtl a\nKd 0.5 0.5 0.5\nKs 0.5 0.5 0.5\nNs 250\n"
+                                    "newmtl b\nKd 0.2 0.2 0.2\nKs 0.1 0 0\nnewmtl c\nKd 0.1 0.1 0.1\nKs 0 0 0\nNs 10\n")
+    (tmp_path / "m.obj").write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n"
+                                    "usemtl a\nf 1 2 3\nusemtl b\nf 1 3 4\nusemtl c\nf 1 2 4\n")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = load_scene(tmp_path / "m.obj")
+    notes = [str(w.message) for w in caught if issubclass(w.category, SceneWarning)]
+    assert len(notes) == 1, notes
+    assert "Ks/Ns" in notes[0] and "'a'" in notes[0] and "'b'" in notes[0] and "'c'" not in notes[0]
+    assert str(tmp_path / "m.obj") in notes[0]
+    assert {m.name for m in scene.materials} == {"a", "b", "c"}
+
+
+def test_negative_mtl_emission_is_refused(tmp_path):
+    (tmp_path / "m.mtl").write_text("newmtl lamp\nKd 0.5 0.5 0.5\nKe -5 -5 -5\n")
+    (tmp_path / "m.obj").write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl lamp\nf 1 2 3\n")
+    _raises(tmp_path / "m.obj", "material 'lamp'", "Ke must be non-negative", "[-5.0, -5.0, -5.0]")
+
+
+@pytest.mark.parametrize("key, value, shown", [
+    ("emissiveStrength", -5.0, "-5.0"), ("emissiveFactor", [1.0, -0.5, 0.0], "[1.0, -0.5, 0.0]")])
+def test_negative_gltf_emission_is_refused(tmp_path, key, value, shown):
+    path = write_test_glb(tmp_path / "scene.glb")
+
+    def patch(h):
+        lamp = next(m for m in h["materials"] if m.get("name") == "lamp")
+        if key == "emissiveFactor":
+            lamp["emissiveFactor"] = value
+        else:
+            lamp["extensions"]["KHR_materials_emissive_strength"]["emissiveStrength"] = value
+
+    _patch_glb(path, patch)
+    _raises(path, "material 'lamp'", f"{key} must be non-negative", shown)
+
+
+def test_negative_manifest_emission_message_is_the_same_style(tmp_path):
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text('[[mesh]]\npath = "tri.obj"\nmaterial = { emission = [-5, 0, 0] }\n')
+    _raises(tmp_path / "s.toml", "emission", "must be non-negative, got [-5.0, 0.0, 0.0]")
+
+
+def test_manifest_materials_keep_their_names(tmp_path):
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "named.mtl").write_text("newmtl red\nKd 0.5 0 0\n")
+    (tmp_path / "named.obj").write_text("mtllib named.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl red\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text(
+        '[[mesh]]\npath = "tri.obj"\nmaterial = { base_color = [0.5, 0.5, 0.5] }\n'
+        '[[mesh]]\npath = "tri.obj"\ntranslation = [2, 0, 0]\nmaterial = { base_color = [0.1, 0.5, 0.5], name = "teal" }\n'
+        '[[mesh]]\npath = "named.obj"\ntranslation = [4, 0, 0]\n[mesh.materials]\nred = { emission = [1, 1, 1] }\n'
+        '[[mesh]]\npath = "tri.obj"\ntranslation = [6, 0, 0]\n'
+    )
+    scene = load_scene(tmp_path / "s.toml")
+    names = [m.name for m in scene.materials]
+    assert names == ["mesh[0] tri.obj", "teal", "red", "default"]
+    summary = scene.summary()
+    assert all(f"] {n}:" in summary for n in names)
+
+
+# ------------------------------------------------------------------ coordinates
+
+
+@pytest.mark.parametrize("unit_scale", [1e30, 1e12, 2e9])
+def test_huge_coordinates_are_refused(tmp_path, unit_scale):
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text(f'unit_scale = {unit_scale!r}\n[[mesh]]\npath = "tri.obj"\n')
+    _raises(tmp_path / "s.toml", "exceeds the limit of 1e+09 m")
+
+
+def test_coordinates_at_the_limit_load(tmp_path):
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text(f'unit_scale = {MAX_COORDINATE!r}\n[[mesh]]\npath = "tri.obj"\n')
+    assert load_scene(tmp_path / "s.toml").bounds[1].max() == pytest.approx(MAX_COORDINATE)
+
+
+def test_a_scene_far_from_the_origin_for_its_size_is_refused(tmp_path):
+    """A 1.7 m triangle 1e4 m out: float32's spacing there (1e-3 m) is coarser than the ray offset (1.7e-4 m)."""
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "far.toml").write_text('[[mesh]]\npath = "tri.obj"\ntranslation = [10000, 0, 0]\n')
+    _raises(tmp_path / "far.toml", "lies 1e+04 m from the origin", "nearer the origin")
+    # 100 m out the spacing is 7.6e-6 m: four of them fit in the offset
+    (tmp_path / "near.toml").write_text('[[mesh]]\npath = "tri.obj"\ntranslation = [100, 0, 0]\n')
+    assert load_scene(tmp_path / "near.toml").triangle_count == 1
+
+
+def test_a_degenerate_extent_is_refused(tmp_path):
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text('unit_scale = 1e-5\n[[mesh]]\npath = "tri.obj"\n')
+    _raises(tmp_path / "s.toml", "across, below the smallest extent of 0.001 m")
+
+
+def test_the_limits_follow_from_float32():
+    """The documented reasoning, as numbers: edges within 2 sqrt(3) MAX_COORDINATE survive the fourth power of the
+    normalised cross product, and at MAX_COORDINATE the ray offset of a scene as large spans OFFSET_SPACINGS spacings."""
+    longest = 2.0 * np.sqrt(3.0) * MAX_COORDINATE
+    assert np.isfinite(np.float32(longest) ** 2 * np.float32(longest) ** 2)
+    with np.errstate(over="ignore"):
+        assert not np.isfinite(np.float32(3e9 * 2) ** 2 * np.float32(3e9 * 2) ** 2)
+    assert OFFSET_SPACINGS * np.spacing(np.float32(MAX_COORDINATE)) <= RAY_OFFSET_FRACTION * MAX_COORDINATE
+
+
+@pytest.mark.parametrize("bad", [None, 3, 2.5, ["scene.glb"], b"scene.glb"])
+def test_non_path_arguments(bad):
+    for fn in (load_scene, shprobe.loaders.load_mesh, shprobe.loaders.load_manifest):
+        with pytest.raises(InvalidArgumentError, match="path"):
+            fn(bad)
+
+
+def test_truncated_exr_environment_is_one_clean_error(tmp_path, capfd):
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    write_exr(tmp_path / "full.exr", np.random.default_rng(0).random((64, 128, 3)).astype(np.float32))
+    data = (tmp_path / "full.exr").read_bytes()
+    (tmp_path / "sky.exr").write_bytes(data[: len(data) // 2])
+    (tmp_path / "s.toml").write_text('[[mesh]]\npath = "tri.obj"\n[environment]\npath = "sky.exr"\n')
+    capfd.readouterr()
+    err = _raises(tmp_path / "s.toml", "environment.path", "sky.exr")
+    assert isinstance(err, ShprobeError)
+    printed = capfd.readouterr()
+    assert printed.out == "" and printed.err == "", f"library output leaked: {printed}"
 
 
 def test_gltf_text_with_external_buffer(tmp_path):

@@ -502,3 +502,84 @@ def test_embree_never_sees_a_non_finite_ray(name):
     cam = Camera(eye=tuple(0.5 * (lo + hi)), target=tuple(hi), fov_y=170.0, width=12, height=8)
     img = reference.render(prepared, cam, 4, 6)
     assert np.all(np.isfinite(img.mean)) and guard.calls > 0
+
+
+# -- textures ---------------------------------------------------------------------------------
+
+from _textured import (QUAD, bilinear_repeat_reference, checker_texels, quad_point, srgb_to_linear,  # noqa: E402
+                       write_gltf_quad, write_glb_quad_trimesh, write_obj_quad)
+
+#: Two checker colours (8-bit sRGB), the first at the image's top-left, and the factor (Kd / baseColorFactor).
+CHECKER = [(200, 60, 30), (40, 120, 220)]
+FACTOR = (0.9, 0.8, 1.0)
+SKY = np.array([1.0, 2.0, 0.5])
+
+
+def _textured_quad_in_sky(tmp_path, fmt: str) -> tuple[Scene, bool]:
+    """The checker quad under a constant sky, through a manifest; and whether the file's v runs down the image (glTF)."""
+    from shprobe.loaders import load_scene
+
+    texels = checker_texels(CHECKER)
+    if fmt == "obj":
+        name = write_obj_quad(tmp_path, texels, kd=FACTOR).name
+    elif fmt == "gltf":
+        name = write_gltf_quad(tmp_path, texels, factor=FACTOR + (1.0,)).name
+    else:  # trimesh's GLB writer, from uvs in OBJ's convention
+        name = write_glb_quad_trimesh(tmp_path / "quad.glb", texels, factor=FACTOR + (1.0,)).name
+    (tmp_path / "s.toml").write_text(f'[[mesh]]\npath = "{name}"\n[environment]\ncolor = {SKY.tolist()}\n')
+    return load_scene(tmp_path / "s.toml"), fmt == "gltf"
+
+
+def _checker_centres(v_down: bool) -> tuple[np.ndarray, np.ndarray]:
+    """World points at the centre of each checker ``[4, 3]`` and the linear albedo there ``[4, 3]``."""
+    points, albedo = [], []
+    for r in range(2):  # image row of the checker, 0 at the top
+        for c in range(2):
+            u, v_image = (c + 0.5) / 2, (r + 0.5) / 2
+            points.append(quad_point(u, v_image if v_down else 1.0 - v_image))
+            albedo.append(np.asarray(FACTOR) * srgb_to_linear(np.asarray(CHECKER[(r + c) % 2]) / 255.0))
+    return np.array(points), np.array(albedo)
+
+
+@pytest.mark.parametrize("fmt", ["obj", "gltf", "glb"])
+def test_textured_quad_radiance_is_albedo_times_sky(tmp_path, fmt):
+    """Both faces of a lone quad see the whole sky, so it sends back exactly albedo(uv) x L, checker by checker."""
+    scene, v_down = _textured_quad_in_sky(tmp_path, fmt)
+    points, albedo = _checker_centres(v_down)
+    origins = points + [0.0, 0.5, 0.0]
+    est = reference.radiance(scene, origins, np.tile([0.0, -1.0, 0.0], (4, 1)), spp=256, seed=21)
+    assert_z(est, albedo * SKY)
+    # the test can tell the checkers apart: their colours differ by many standard errors
+    assert np.all(np.abs(albedo[0] - albedo[1]) * SKY > 20 * est.stderr.max(axis=0))
+
+
+def _irradiance_facing_down(point, height, albedo_at, n=600) -> np.ndarray:
+    """float64 midpoint quadrature: irradiance at ``point + height y`` facing -y over the quad in a sky of ``SKY``.
+
+    ``E = pi L - L integral (1 - a(x)) h^2 / r^4 dA``: the sky everywhere, less what the quad absorbs
+    of the part it hides (it sends back ``a L``).
+    """
+    t = (np.arange(n) + 0.5) / n
+    u, v = np.meshgrid(t, t, indexing="ij")
+    x = QUAD[0] + u[..., None] * (QUAD[1] - QUAD[0]) + v[..., None] * (QUAD[3] - QUAD[0])
+    area = np.linalg.norm(np.cross(QUAD[1] - QUAD[0], QUAD[3] - QUAD[0])) / n**2
+    r2 = np.sum((x - (point + [0.0, height, 0.0])) ** 2, axis=-1)
+    hidden = ((1.0 - albedo_at(u, v)) * (height**2 / r2**2)[..., None] * area).sum(axis=(0, 1))
+    return SKY * (np.pi - hidden)
+
+
+@pytest.mark.parametrize("fmt", ["obj", "gltf"])
+def test_textured_quad_irradiance_matches_quadrature(tmp_path, fmt):
+    scene, v_down = _textured_quad_in_sky(tmp_path, fmt)
+    points, _ = _checker_centres(v_down)
+    height = 0.2
+    image = srgb_to_linear(checker_texels(CHECKER) / 255.0)
+
+    def albedo_at(u, v):  # raw file uvs to the image's
+        return np.asarray(FACTOR) * bilinear_repeat_reference(image, u, v if v_down else 1.0 - v)
+
+    expected = np.array([_irradiance_facing_down(p, height, albedo_at) for p in points])
+    est = reference.irradiance(scene, points + [0.0, height, 0.0], np.tile([0.0, -1.0, 0.0], (4, 1)), spp=512, seed=22)
+    assert_z(est, expected)
+    # the mean colour would not do: the checkers' irradiance differs by many standard errors
+    assert np.all(np.abs(expected[0] - expected[1]) > 10 * est.stderr.max(axis=0))

@@ -260,3 +260,172 @@ def test_cli_scene_list(capsys):
 
     assert main(["scene", "list"]) == 0
     assert capsys.readouterr().out.split() == shprobe.scenes.names()
+
+
+# -- textures ------------------------------------------------------------------------------
+
+from _textured import QUAD, QUAD_FACES, bilinear_repeat_reference  # noqa: E402
+
+from shprobe.scene import Texture  # noqa: E402
+
+
+@wp.kernel
+def _albedo_at(scene: ks.SceneData, tri: wp.array(dtype=int), bary: wp.array(dtype=wp.vec2),
+               out: wp.array(dtype=wp.vec3)):
+    t = wp.tid()
+    out[t] = ks.surface_albedo_at(scene, tri[t], bary[t][0], bary[t][1])
+
+
+@wp.kernel
+def _albedo_at_hit(scene: ks.SceneData, origins: wp.array(dtype=wp.vec3), dirs: wp.array(dtype=wp.vec3),
+                   out: wp.array(dtype=wp.vec3)):
+    t = wp.tid()
+    q = wp.mesh_query_ray(scene.mesh, origins[t], dirs[t], 1.0e6)
+    if q.result:
+        out[t] = ks.surface_albedo_at(scene, q.face, q.u, q.v)
+
+
+def _textured_scene(rng) -> Scene:
+    """Three triangles: two textures of odd sizes on two materials (one metallic), and an untextured one."""
+    pos = rng.uniform(-1, 1, size=(9, 3))
+    tex_a = Texture(rng.uniform(0, 1, size=(5, 7, 3)).astype(np.float32), name="a")
+    tex_b = Texture(rng.uniform(0, 1, size=(3, 4, 3)).astype(np.float32), name="b")
+    mats = [Material(base_color=(0.9, 0.5, 0.7), texture=tex_a, name="a"),
+            Material(base_color=(0.3, 0.6, 0.2), name="plain"),
+            Material(base_color=(1.0, 0.8, 0.6), metallic=0.25, texture=tex_b, name="b")]
+    uvs = rng.uniform(-3.0, 4.0, size=(3, 3, 2))  # outside [0, 1]: the lookup repeats
+    return Scene(pos, np.arange(9).reshape(3, 3), [0, 1, 2], mats, uvs=uvs)
+
+
+def _reference_albedo(scene, tri, b_corner):
+    """float64: factor x (1 - metallic) x bilinear texel at the uv interpolated with corner weights ``b_corner [3]``."""
+    m = scene.materials[scene.material_ids[tri]]
+    if m.texture is None:
+        return np.asarray(m.base_color) * (1 - m.metallic)
+    uv = b_corner @ scene.uvs[tri].astype(np.float64)
+    return np.asarray(m.base_color) * (1 - m.metallic) * bilinear_repeat_reference(m.texture.image, uv[0], uv[1])
+
+
+def test_texture_sample_matches_the_written_out_lookup(rng):
+    tex = Texture(rng.uniform(0, 1, size=(5, 7, 3)).astype(np.float32))
+    uv = rng.uniform(-2.0, 3.0, size=(500, 2))
+    expected = np.array([bilinear_repeat_reference(tex.image, u, v) for u, v in uv])
+    np.testing.assert_allclose(tex.sample(uv), expected, rtol=1e-12, atol=1e-12)
+    # texel centres give the texel; (0, 0) is the top-left corner of the image
+    j, i = np.mgrid[0:5, 0:7]
+    centres = np.stack([(i.ravel() + 0.5) / 7, (j.ravel() + 0.5) / 5], axis=1)
+    np.testing.assert_allclose(tex.sample(centres), tex.image.reshape(-1, 3), atol=1e-7)
+    # REPEAT: whole periods change nothing, and the seam u = 0 blends the first and last columns
+    np.testing.assert_allclose(tex.sample(uv + [3.0, -2.0]), tex.sample(uv), atol=1e-9)
+    np.testing.assert_allclose(tex.sample([[0.0, 0.1]]), 0.5 * (tex.image[0, 0] + tex.image[0, 6])[None], atol=1e-7)
+
+
+def test_warp_albedo_lookup_matches_float64(rng, device):
+    scene = _textured_scene(rng)
+    n = 600
+    tri = rng.integers(0, 3, size=n)
+    b = rng.dirichlet([1, 1, 1], size=n)  # corner weights (w0, w1, w2)
+    dev = resolve_device(device)
+    ws = scene.to_warp(device)
+    out = wp.zeros(n, dtype=wp.vec3, device=dev)
+    # Warp's barycentrics (u, v) weight corners 0 and 1
+    wp.launch(_albedo_at, dim=n, inputs=[ws.data, wp.array(tri, dtype=int, device=dev),
+              wp.array(b[:, :2].astype(np.float32), dtype=wp.vec2, device=dev)], outputs=[out], device=dev)
+    expected = np.array([_reference_albedo(scene, t, w) for t, w in zip(tri, b)])
+    # float32 uvs up to |4| times 7 texels carry ~2e-6 of a texel; texels and factors are at most 1
+    np.testing.assert_allclose(out.numpy(), expected, atol=1e-5)
+    # the host-side lookup (Embree's barycentrics weight corners 1 and 2) agrees
+    np.testing.assert_allclose(scene.albedo_at(tri, b[:, 1:]), expected, atol=1e-12)
+    # untextured triangles give the material's albedo exactly; the mean albedo averages the texture
+    plain = tri == 1
+    assert np.array_equal(out.numpy()[plain], np.tile(np.float32([0.3, 0.6, 0.2]), (plain.sum(), 1)))
+    np.testing.assert_allclose(scene.triangle_albedo[0], np.array([0.9, 0.5, 0.7]) * scene.materials[0].texture.image
+                               .astype(np.float64).mean(axis=(0, 1)))
+
+
+def test_warp_hit_barycentrics_select_the_right_uv(rng, device):
+    """Rays down onto a textured quad: the albedo at each hit is the texture at the point's uv."""
+    texels = rng.uniform(0, 1, size=(6, 6, 3)).astype(np.float32)
+    uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)[QUAD_FACES]  # u along +x, v along +z
+    scene = Scene(QUAD, QUAD_FACES, [0, 0], [Material(base_color=(1, 1, 1), texture=Texture(texels))], uvs=uvs)
+    xz = rng.uniform(-0.98, 0.98, size=(300, 2))
+    origins = np.stack([xz[:, 0], np.full(300, 1.0), xz[:, 1]], axis=1)
+    dev = resolve_device(device)
+    ws = scene.to_warp(device)
+    out = wp.zeros(300, dtype=wp.vec3, device=dev)
+    wp.launch(_albedo_at_hit, dim=300, inputs=[ws.data, wp.array(origins.astype(np.float32), dtype=wp.vec3, device=dev),
+              wp.array(np.tile([[0.0, -1.0, 0.0]], (300, 1)).astype(np.float32), dtype=wp.vec3, device=dev)],
+              outputs=[out], device=dev)
+    expected = np.array([bilinear_repeat_reference(texels, (x + 1) / 2, (z + 1) / 2) for x, z in xz])
+    np.testing.assert_allclose(out.numpy(), expected, atol=1e-5)
+
+
+def test_untextured_upload_has_dummy_texture_arrays():
+    ws = shprobe.scenes.load("cornell_box").to_warp("cpu")
+    assert np.all(ws.material_texture.numpy() == -1)
+    assert ws.texels.shape == (1,) and ws.uvs.shape == (1,)
+    np.testing.assert_array_equal(ws.albedo.numpy(), ws.albedo_factor.numpy())
+
+
+def test_texture_validation_and_fingerprint(rng):
+    with pytest.raises(InvalidArgumentError, match="image"):
+        Texture(np.full((2, 2, 3), 1.5, np.float32))
+    with pytest.raises(InvalidArgumentError, match="image"):
+        Texture(np.zeros((2, 2), np.float32))
+    with pytest.raises(InvalidArgumentError, match="texture"):
+        Material(texture=np.zeros((2, 2, 3)))
+    tex = Texture(rng.uniform(0, 1, size=(2, 2, 3)).astype(np.float32))
+    with pytest.raises(InvalidArgumentError, match="uvs"):
+        Scene(QUAD, QUAD_FACES, [0, 0], [Material(texture=tex, name="t")])
+    with pytest.raises(InvalidArgumentError, match="uvs"):
+        Scene(QUAD, QUAD_FACES, [0, 0], [Material(texture=tex)], uvs=np.zeros((1, 3, 2)))
+    uvs = rng.uniform(0, 1, size=(2, 3, 2))
+    a = Scene(QUAD, QUAD_FACES, [0, 0], [Material(texture=tex)], uvs=uvs)
+    plain = Scene(QUAD, QUAD_FACES, [0, 0], [Material()])
+    assert a.fingerprint() != plain.fingerprint()
+    assert a.fingerprint() != Scene(QUAD, QUAD_FACES, [0, 0], [Material(texture=tex)], uvs=uvs[:, ::-1]).fingerprint()
+    other = Texture(np.clip(tex.image + 0.1, 0, 1))
+    assert a.fingerprint() != Scene(QUAD, QUAD_FACES, [0, 0], [Material(texture=other)], uvs=uvs).fingerprint()
+    # uvs on an untextured scene change nothing
+    assert Scene(QUAD, QUAD_FACES, [0, 0], [Material()], uvs=uvs).fingerprint() == plain.fingerprint()
+    assert a.textures == [tex] and plain.textures == []
+    assert "texture (image) 2x2" in a.summary()
+
+
+# -- what lights a scene -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name, expected", [
+    ("cornell_box", "2 emissive triangles"),
+    ("two_rooms", "2 emissive triangles"),
+    ("furnace", "12 emissive triangles"),
+    ("courtyard", "environment '*', sun"),
+    ("box_field", "environment 'procedural sky (sun separate)', sun"),
+    ("atrium", "environment '*', sun"),
+])
+def test_light_sources_of_builtin_scenes(name, expected):
+    import fnmatch
+
+    scene = shprobe.scenes.load(name, **({"box_count": 50} if name == "box_field" else {}))
+    assert fnmatch.fnmatchcase(scene.light_sources(), expected), scene.light_sources()
+    assert "/" not in scene.light_sources()  # an HDRI is named by its file, not its path
+    assert not scene.is_dark
+
+
+def test_a_mesh_without_lights_is_dark(tmp_path):
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    scene = shprobe.load_scene(tmp_path / "tri.obj")
+    assert scene.is_dark and scene.light_sources() == "none"
+    pos, idx, mids = scene.positions, scene.indices, scene.material_ids
+    black_sky = EnvironmentLight(np.zeros((4, 8, 3), np.float32), name="black")
+    dim_sky = EnvironmentLight(np.ones((4, 8, 3), np.float32), intensity=0.0)
+    zero_sun = Sun((0, 1, 0), (0, 0, 0))
+    dark = Scene(pos, idx, mids, [Material(emission=(0, 0, 0))], environment=black_sky, sun=zero_sun)
+    assert dark.is_dark and dark.light_sources() == "environment 'black' (black), sun (zero irradiance)"
+    assert Scene(pos, idx, mids, scene.materials, environment=dim_sky).is_dark
+    # any one positive light makes it lit
+    assert not Scene(pos, idx, mids, [Material(emission=(0, 0, 0.1))]).is_dark
+    assert not Scene(pos, idx, mids, scene.materials, sun=Sun((0, 1, 0), (0, 0.5, 0))).is_dark
+    sky = EnvironmentLight(np.zeros((4, 8, 3), np.float32) + np.float32([0, 0, 1e-3]))
+    lit = Scene(pos, idx, mids, scene.materials, environment=sky)
+    assert not lit.is_dark and lit.light_sources() == "environment"
