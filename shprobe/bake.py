@@ -37,6 +37,7 @@ import json
 import math
 import os
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,7 +54,7 @@ from .adaptive import AdaptiveGrid
 from .grid import ProbeGrid
 from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume, read_npz, write_npz
 
-__all__ = ["BakeSettings", "BakeProgress", "BakeInterrupted", "bake", "dilate", "sky_scene"]
+__all__ = ["BakeSettings", "BakeProgress", "BakeInterrupted", "DarkSceneWarning", "bake", "dilate", "sky_scene"]
 
 #: BVH leaf size of CPU bakes: 3 triangles per leaf traced 5-13 % faster than Warp's
 #: default of 4 on box_field and about 35 % faster on the Cornell box (docs/performance.md).
@@ -203,6 +204,10 @@ class BakeProgress:
     """Seconds since the bake started."""
     kernel_load_s: float = 0.0
     """Seconds of ``elapsed_s`` spent loading the bake's kernels (compiling them, on a cold Warp cache)."""
+
+
+class DarkSceneWarning(UserWarning):
+    """:func:`bake` was given a scene with no light (:attr:`shprobe.scene.Scene.is_dark`): the volume is zero."""
 
 
 class BakeInterrupted(ShprobeError):
@@ -777,6 +782,8 @@ def bake(
     if not isinstance(grid, (ProbeGrid, AdaptiveGrid)):
         raise InvalidArgumentError("grid", f"must be a ProbeGrid or an AdaptiveGrid, got {type(grid).__name__}")
     scene = _as_scene(scene)
+    if getattr(scene, "is_dark", False):
+        warnings.warn(scene.dark_scene_message(), DarkSceneWarning, stacklevel=2)
     base = settings if settings is not None else BakeSettings()
     if not isinstance(base, BakeSettings):
         raise InvalidArgumentError("settings", f"must be a BakeSettings, got {type(base).__name__}")

@@ -679,6 +679,12 @@ class Scene:
         hi = np.array([p[:, k].max() for k in range(3)], dtype=np.float64)
         return lo, hi
 
+    def dark_scene_message(self) -> str:
+        """What to say of a scene that :attr:`is_dark`: it bakes to zeros, and how to light it."""
+        return (f"scene {self.name or '(unnamed)'} has no light (no emissive material, environment or sun): its "
+                "volume would be all zero; light it in a TOML manifest with an [environment] or [sun] section or a "
+                "material with emission (docs/guide.md)")
+
     @property
     def is_dark(self) -> bool:
         """True when nothing lights the scene: no emitter with positive emission, no

@@ -311,3 +311,16 @@ def test_bake_cli_places_adaptively_by_default(tmp_path, capsys):
     assert isinstance(shprobe.ProbeVolume.load(out).grid, ProbeGrid)
     assert main(["bake", "two_rooms", "-o", str(out), "--spacing", "1", "--probe-budget", "100"]) != 0
     assert "--probe-budget" in capsys.readouterr().err
+
+
+def test_a_flat_scene_gets_probes_on_both_sides():
+    from types import SimpleNamespace
+
+    quad = SimpleNamespace(positions=np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 0.0, 4.0], [0.0, 0.0, 4.0]]),
+                           indices=np.array([[0, 1, 2], [0, 2, 3]]), metadata={})
+    g = AdaptiveGrid.fit(quad)
+    y = g.positions()[:, 1]
+    assert y.min() < 0.0 < y.max()
+    assert np.isclose(y.max() - y.min(), 10.0 / 8.0 - 2 * 0.15 * g.spacing[1], rtol=0.2)
+    with pytest.raises(InvalidArgumentError, match="empty box"):
+        AdaptiveGrid.fit(SimpleNamespace(positions=np.zeros((3, 3)), indices=np.array([[0, 1, 2]]), metadata={}))

@@ -626,3 +626,24 @@ def test_rotated_scene_and_volume_give_the_rotated_irradiance(cornell):
     # and the check has teeth: the unturned normals in the turned volume disagree
     wrong = query.irradiance(vol_turned, points @ R.T, normals, validity=False, backface=False, visibility=False)
     assert np.abs((wrong - e) / sd).max() > 10
+
+
+def test_a_scene_without_light_is_refused_or_warned(tmp_path, capsys):
+    """No emitter, environment or sun: the CLI refuses (unless --allow-dark) naming the manifest sections;
+    the API bakes the all-zero volume with a DarkSceneWarning."""
+    from shprobe.bake import DarkSceneWarning
+    from shprobe.cli import main
+    from shprobe.loaders import load_scene
+
+    mesh = tmp_path / "dark.obj"
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n")
+    out = tmp_path / "v.npz"
+    assert main(["bake", str(mesh), "-o", str(out), "--rays", "16", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "has no light" in err and "[environment]" in err and "[sun]" in err and "--allow-dark" in err
+    assert not out.exists()
+    assert main(["bake", str(mesh), "-o", str(out), "--rays", "16", "--no-progress", "--allow-dark"]) == 0
+    assert not np.any(ProbeVolume.load(out).coefficients)
+    scene = load_scene(mesh)
+    with pytest.warns(DarkSceneWarning, match="has no light"):
+        bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2)), rays_per_probe=16)

@@ -65,6 +65,9 @@ def register(subparsers) -> None:
     p.add_argument("--fit", action="store_true",
                    help="fit the baked volume to light traced at sample points (`shprobe fit`, default options, "
                    "this --seed) before writing it")
+    p.add_argument("--allow-dark", action="store_true",
+                   help="bake a scene with no light (no emitter, environment or sun) to an all-zero volume "
+                   "instead of refusing it")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -105,8 +108,8 @@ def placed_grid(scene, args):
 
 def run(args) -> int:
     from shprobe._arrays import cpu_thread_count, resolve_device
-    from shprobe.bake import BakeSettings, bake
-    from shprobe.errors import InvalidArgumentError
+    from shprobe.bake import BakeSettings, DarkSceneWarning, bake
+    from shprobe.errors import InvalidArgumentError, SceneError
     from shprobe.scenes import resolve
 
     device = resolve_device(args.device)  # a missing device fails before anything starts
@@ -115,6 +118,9 @@ def run(args) -> int:
         scene = resolve(args.scene)
     for w in caught:
         print(f"warning: {w.message}")
+    if scene.is_dark and not args.allow_dark:
+        raise SceneError(args.scene, scene.dark_scene_message().replace("(docs/guide.md)", "(docs/guide.md), or "
+                                                                          "pass --allow-dark"))
     grid = placed_grid(scene, args)
     print(f"grid: {grid.describe()}")
     # settings are checked before the progress bar starts, so an error stays one line
@@ -150,24 +156,26 @@ def run(args) -> int:
 
     t0 = time.perf_counter()
     try:
-        volume = bake(
-            scene,
-            grid,
-            rays_per_probe=args.rays,
-            rays_per_pass=args.rays_per_pass,
-            bounces=args.bounces,
-            order=args.order,
-            seed=args.seed,
-            target_error=args.target_error,
-            device=device,
-            threads=args.threads,
-            brick_size=args.brick_size,
-            checkpoint=ckpt,
-            resume=args.resume,
-            keep_checkpoint=True,
-            progress=progress,
-            **maps,
-        )
+        with warnings.catch_warnings():  # a dark scene was refused above unless --allow-dark asked for it
+            warnings.simplefilter("ignore", DarkSceneWarning)
+            volume = bake(
+                scene,
+                grid,
+                rays_per_probe=args.rays,
+                rays_per_pass=args.rays_per_pass,
+                bounces=args.bounces,
+                order=args.order,
+                seed=args.seed,
+                target_error=args.target_error,
+                device=device,
+                threads=args.threads,
+                brick_size=args.brick_size,
+                checkpoint=ckpt,
+                resume=args.resume,
+                keep_checkpoint=True,
+                progress=progress,
+                **maps,
+            )
     except BaseException:
         if bar is not None:
             bar.leave = False  # the error line replaces it
