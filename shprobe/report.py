@@ -191,7 +191,10 @@ def _fig_convergence(result, out: Path) -> list[str]:
 
     if conv["rays"]:
         panel(axes[0], conv["rays"], "rays", "rays per probe", True)
-        axes[0].set_title(f"against rays per probe (spacing {result.volume['grid']['spacing'][0]:.3g} m)")
+        g = result.volume["grid"]
+        where = (f"spacing {g['spacing'][0]:.3g} m" if "spacing" in g else
+                 f"adaptive, {result.volume['probe_count']} probes")
+        axes[0].set_title(f"against rays per probe ({where})")
     if conv["spacing"]:
         rows = sorted(conv["spacing"], key=lambda r: -r["spacing"])
         panel(axes[1], rows, "spacing", "probe spacing (m), coarse to fine", False)
