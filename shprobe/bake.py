@@ -78,12 +78,12 @@ MAX_RAYS_PER_PROBE = 1 << 26
 class BakeSettings:
     """Everything that decides a bake's result (runtime options such as the device are separate)."""
 
-    rays_per_probe: int = 256
+    rays_per_probe: int = 1024
     """Ray budget per probe; rounded up to whole passes."""
     rays_per_pass: int | None = None
     """Rays per probe per pass: one randomly rotated spherical Fibonacci set; None:
     ``rays_per_probe // 8`` clamped to [1, 64] (8 passes for budgets up to 512 rays)."""
-    bounces: int = 4
+    bounces: int = 16
     """Most diffuse reflections per path (0: only light seen directly from the probe)."""
     order: int = 2
     """SH order of the coefficients (``(order+1)**2`` per channel)."""

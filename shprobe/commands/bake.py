@@ -47,10 +47,11 @@ def register(subparsers) -> None:
                           help="smallest probe spacing, near geometry, metres (default: max spacing / 8)")
     adaptive.add_argument("--probe-budget", type=int, default=None, metavar="N",
                           help="most probes (default: twice the uniform default grid's probe count)")
-    p.add_argument("--rays", type=int, default=256, metavar="N", help="ray budget per probe (default 256)")
+    p.add_argument("--rays", type=int, default=1024, metavar="N",
+                   help="ray budget per probe (default 1024, what the accuracy targets are stated for)")
     p.add_argument("--rays-per-pass", type=int, default=None, metavar="N",
                    help="rays per probe per pass (default: --rays / 8, at most 64)")
-    p.add_argument("--bounces", type=int, default=4, metavar="B", help="most diffuse bounces per path (default 4)")
+    p.add_argument("--bounces", type=int, default=16, metavar="B", help="most diffuse bounces per path (default 16)")
     p.add_argument("--order", type=int, default=2, metavar="L", help="SH order (default 2: 9 coefficients)")
     p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device (default cpu)")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
