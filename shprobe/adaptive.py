@@ -96,8 +96,12 @@ class PlacementOptions:
     """Most probes; None: twice the probe count of the uniform default grid (longest extent / 8, walls layout)."""
     margin: float = 0.0
     """Grows (negative: shrinks) the scene's bounds on every side before placing, metres."""
+    seamless: bool = True
+    """Stitch the hanging probes (see the module docstring), so the blend is continuous across level boundaries;
+    False keeps their own light, a little more accurate and with seams of up to the coarser level's error."""
 
     def __post_init__(self):
+        object.__setattr__(self, "seamless", bool(self.seamless))
         object.__setattr__(self, "max_spacing", _check_optional_positive("max_spacing", self.max_spacing))
         object.__setattr__(self, "min_spacing", _check_optional_positive("min_spacing", self.min_spacing))
         if self.max_spacing is not None and self.min_spacing is not None and self.min_spacing > self.max_spacing:
@@ -117,7 +121,7 @@ class PlacementOptions:
 
     def to_dict(self) -> dict:
         return {"max_spacing": self.max_spacing, "min_spacing": self.min_spacing, "probe_budget": self.probe_budget,
-                "margin": self.margin}
+                "margin": self.margin, "seamless": self.seamless}
 
 
 def _box(scene_or_bounds, rotation: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
@@ -368,7 +372,8 @@ class AdaptiveGrid:
 
     layout = "octree"
 
-    def __init__(self, origin, lattice_spacing, lattice, level_scale, leaf_level, leaf_origin, rotation=None):
+    def __init__(self, origin, lattice_spacing, lattice, level_scale, leaf_level, leaf_origin, rotation=None, *,
+                 seamless: bool = True):
         self.origin = _vec3("origin", origin)
         self.lattice_spacing = _vec3("lattice_spacing", lattice_spacing, positive=True)
         """``[3]`` the finest lattice's spacing along the local axes, metres (its cells index the leaves)."""
@@ -377,6 +382,8 @@ class AdaptiveGrid:
         self.level_scale = np.asarray(level_scale, dtype=np.int64).reshape(-1, 3)
         self.leaf_level = np.asarray(leaf_level, dtype=np.int64).reshape(-1)
         self.leaf_origin = np.asarray(leaf_origin, dtype=np.int64).reshape(-1, 3)
+        self.seamless = bool(seamless)
+        """Whether the hanging probes are stitched (:attr:`PlacementOptions.seamless`)."""
         self._check()
         self._derive()
 
@@ -407,7 +414,7 @@ class AdaptiveGrid:
             tree.refine(_surface_area_grid(scene_or_bounds, rot, lo, spacing, lattice), opts.probe_budget, spacing)
         alive = np.nonzero(tree.alive)[0]
         grid = cls(rot @ lo, spacing, lattice, scales, np.array(tree.level)[alive],
-                   np.array(tree.origin).reshape(-1, 3)[alive], rot)
+                   np.array(tree.origin).reshape(-1, 3)[alive], rot, seamless=opts.seamless)
         grid.placement = opts
         return grid
 
@@ -460,7 +467,7 @@ class AdaptiveGrid:
         key_sorted = self._key(self.probe_coords)  # sorted: probe_coords came from np.unique
         rows, sources, weights, levels = [], [], [], []
         taken = np.zeros(self.probe_count, dtype=bool)
-        for leaf in np.lexsort((np.arange(self.leaf_count), self.leaf_level)):
+        for leaf in np.lexsort((np.arange(self.leaf_count), self.leaf_level)) if self.seamless else ():
             level = int(self.leaf_level[leaf])
             if level + 1 >= self.level_count:
                 continue
@@ -590,7 +597,8 @@ class AdaptiveGrid:
     def describe(self) -> str:
         """One line: probes, leaves, levels and their spacings."""
         spacings = ", ".join(f"{float(s.max()):.3g}" for s in self.level_spacing)
-        return (f"adaptive: {self.probe_count} probes ({self.hanging.size} stitched) on {self.leaf_count} leaves, "
+        stitched = f"{self.hanging.size} stitched" if self.seamless else "not stitched"
+        return (f"adaptive: {self.probe_count} probes ({stitched}) on {self.leaf_count} leaves, "
                 f"{self.level_count} levels of {spacings} m")
 
     # -- serialisation --------------------------------------------------------------
@@ -604,6 +612,7 @@ class AdaptiveGrid:
             "level_scale": self.level_scale.tolist(),
             "rotation": self.rotation.tolist(),
             "leaves": np.concatenate([self.leaf_level[:, None], self.leaf_origin], axis=1).reshape(-1).tolist(),
+            "seamless": self.seamless,
         }
 
     @classmethod
@@ -611,7 +620,7 @@ class AdaptiveGrid:
         try:
             leaves = np.asarray(d["leaves"], dtype=np.int64).reshape(-1, 4)
             return cls(d["origin"], d["lattice_spacing"], d["lattice"], d["level_scale"], leaves[:, 0], leaves[:, 1:],
-                       d.get("rotation"))
+                       d.get("rotation"), seamless=bool(d.get("seamless", True)))
         except (KeyError, TypeError, ValueError) as exc:
             raise InvalidArgumentError("grid", f"incomplete adaptive grid description ({exc})") from None
 
@@ -621,7 +630,7 @@ class AdaptiveGrid:
                 and np.array_equal(self.rotation, other.rotation)
                 and np.array_equal(self.lattice, other.lattice) and np.array_equal(self.level_scale, other.level_scale)
                 and np.array_equal(self.leaf_level, other.leaf_level)
-                and np.array_equal(self.leaf_origin, other.leaf_origin))
+                and np.array_equal(self.leaf_origin, other.leaf_origin) and self.seamless == other.seamless)
 
     __hash__ = None
 

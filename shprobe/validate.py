@@ -569,6 +569,18 @@ def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.
 # --------------------------------------------------------------------------- volume helpers
 
 
+def full_run_figures(scene_name: str) -> dict | None:
+    """The headline of the latest full run of ``shprobe validate SCENE`` at the defaults for a built-in scene
+    (``median``, ``p95``, ``layout``, ``probe_count``: package data written from docs/accuracy's metrics), or None."""
+    import importlib.resources
+
+    try:
+        table = json.loads(importlib.resources.files("shprobe").joinpath("data/full_runs.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return table.get("scenes", {}).get(scene_name)
+
+
 def default_grid(scene, *, spacing: float | None = None, spacing_fraction: float = 1.0 / 8.0,
                  layout: ProbeLayout | str = ProbeLayout.WALLS,
                  placement: PlacementOptions | None = None) -> ProbeGrid | AdaptiveGrid:

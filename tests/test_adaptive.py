@@ -324,3 +324,12 @@ def test_a_flat_scene_gets_probes_on_both_sides():
     assert np.isclose(y.max() - y.min(), 10.0 / 8.0 - 2 * 0.15 * g.spacing[1], rtol=0.2)
     with pytest.raises(InvalidArgumentError, match="empty box"):
         AdaptiveGrid.fit(SimpleNamespace(positions=np.zeros((3, 3)), indices=np.array([[0, 1, 2]]), metadata={}))
+
+
+def test_seams_option_keeps_hanging_probes_own_light(two_rooms, grid):
+    loose = AdaptiveGrid.fit(two_rooms, PlacementOptions(seamless=False))
+    assert loose.hanging.size == 0 and not loose.seamless and loose != grid
+    assert np.array_equal(loose.probe_coords, grid.probe_coords)
+    assert grid_from_dict(json.loads(json.dumps(loose.to_dict()))) == loose
+    values = np.random.default_rng(8).normal(size=(loose.probe_count, 2))
+    assert np.array_equal(loose.stitch(values), values)

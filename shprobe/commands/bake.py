@@ -47,6 +47,9 @@ def register(subparsers) -> None:
                           help="smallest probe spacing, near geometry, metres (default: max spacing / 8)")
     adaptive.add_argument("--probe-budget", type=int, default=None, metavar="N",
                           help="most probes (default: twice the uniform default grid's probe count)")
+    adaptive.add_argument("--seams", action="store_true",
+                          help="keep the probes on finer leaves' faces their own light instead of stitching them to "
+                          "the coarser neighbour (a little more accurate, not continuous across levels)")
     p.add_argument("--rays", type=int, default=1024, metavar="N",
                    help="ray budget per probe (default 1024, what the accuracy targets are stated for)")
     p.add_argument("--rays-per-pass", type=int, default=None, metavar="N",
@@ -93,9 +96,10 @@ def placed_grid(scene, args):
             raise InvalidArgumentError("--layout", "adaptive places its own probes: give --max-spacing, "
                                        "--min-spacing or --probe-budget instead of --spacing/--resolution")
         return AdaptiveGrid.fit(scene, PlacementOptions(max_spacing=args.max_spacing, min_spacing=args.min_spacing,
-                                                        probe_budget=args.probe_budget, margin=args.margin))
-    if adaptive_args:
-        raise InvalidArgumentError(adaptive_args[0], f"applies to --layout adaptive, not {layout}")
+                                                        probe_budget=args.probe_budget, margin=args.margin,
+                                                        seamless=not args.seams))
+    if adaptive_args or args.seams:
+        raise InvalidArgumentError((adaptive_args or ["--seams"])[0], f"applies to --layout adaptive, not {layout}")
     if args.spacing is not None:
         return ProbeGrid.fit(scene, spacing=args.spacing, margin=args.margin, layout=layout)
     if args.resolution is not None:

@@ -41,6 +41,8 @@ def register(subparsers) -> None:
                       help="adaptive layout: probe spacing in open space, metres (default: 1/4 of the longest extent)")
     bake.add_argument("--min-spacing", type=float, metavar="S",
                       help="adaptive layout: smallest probe spacing, metres (default: max spacing / 8)")
+    bake.add_argument("--seams", action="store_true", default=None,
+                      help="adaptive layout: do not stitch the probes on finer leaves' faces (see `shprobe bake`)")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of points, reference and bakes (default 0)")
     p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device of bakes and queries (default cpu)")
     p.add_argument("--points", type=int, metavar="N", help="query points (default 4000; --quick 400)")
@@ -74,6 +76,20 @@ def _print_fit(f: dict) -> None:
               f"mean {u.mean:.1%} -> {g.mean:.1%} ({u.count} points)")
 
 
+def _print_smoke(result, scene: str) -> None:
+    """A ``--quick`` run's verdict: it shows that every stage runs; the figures to expect come from a full run."""
+    from shprobe.validate import full_run_figures
+
+    pts = result.points
+    print(f"smoke run (--quick: {pts['total']} points, {pts['spp']} paths each, small bakes): every stage ran; its "
+          "figures carry the noise shown above and are not checked against the targets")
+    full = full_run_figures(result.scene)
+    if full is not None:
+        print(f"a full run of the defaults measured on {result.scene}: median {full['median']:.1%}, p95 "
+              f"{full['p95']:.1%} with {full['layout']} (docs/accuracy.md)")
+    print(f"for figures to quote: shprobe validate {scene} --report DIR (full sizes, minutes on a CPU)")
+
+
 def run(args) -> int:
     from shprobe._arrays import resolve_device
     from shprobe.errors import InvalidArgumentError
@@ -91,7 +107,8 @@ def run(args) -> int:
         raise InvalidArgumentError("--bounces", f"must be a non-negative integer, got {args.bounces}")
     if args.volume is not None:
         given = [f"--{k.replace('_', '-')}" for k in ("spacing", "rays", "order", "bounces", "layout", "probe_budget",
-                                                       "max_spacing", "min_spacing") if getattr(args, k) is not None]
+                                                       "max_spacing", "min_spacing", "seams")
+                 if getattr(args, k) is not None]
         if given:
             raise InvalidArgumentError(given[0], "sets the bake, which --volume replaces; give one or the other")
     device = resolve_device(args.device)
@@ -115,11 +132,14 @@ def run(args) -> int:
         if value is not None:
             overrides[key] = value
     placement = {k: getattr(args, k) for k in ("probe_budget", "max_spacing", "min_spacing") if getattr(args, k) is not None}
+    if args.seams:
+        placement["seamless"] = False
     if placement:
         from shprobe.adaptive import PlacementOptions
 
         if args.layout not in (None, "adaptive") or args.spacing is not None:
-            raise InvalidArgumentError(f"--{next(iter(placement)).replace('_', '-')}", "applies to the adaptive layout")
+            name = next(iter(placement)).replace("_", "-").replace("seamless", "seams")
+            raise InvalidArgumentError(f"--{name}", "applies to the adaptive layout")
         overrides["placement"] = PlacementOptions(**placement)
     settings = ValidateSettings.quick(**overrides) if args.quick else ValidateSettings(**overrides)
 
@@ -151,11 +171,12 @@ def run(args) -> int:
               f"{b['volume']['all'].median:.1%}{ratio}")
     if result.fit is not None:
         _print_fit(result.fit)
-    if args.quick and result.checks:
-        print("  (--quick sizes: the figures below carry the noise shown above; the limits are for full runs)")
-    for c in result.checks:
-        status = "pass" if c.passed else f"MISS by {100.0 * (c.value - c.limit):.1f} points"
-        print(f"  {c.name}: {c.value:.1%} (limit {c.limit:.0%}) {status}")
+    if args.quick:
+        _print_smoke(result, args.scene)
+    else:
+        for c in result.checks:
+            status = "pass" if c.passed else f"MISS by {100.0 * (c.value - c.limit):.1f} points"
+            print(f"  {c.name}: {c.value:.1%} (limit {c.limit:.0%}) {status}")
     if args.report:
         print(f"report: {args.report}/report.md")
     for f in result.failures:
