@@ -358,6 +358,13 @@ _NAMES = {
 }
 
 
+def _ratio_words(ratio) -> str:
+    """`` and a 2.00x lower median error`` (or higher) for the uniform median over this volume's."""
+    if ratio is None:
+        return ""
+    return f" and a {ratio:.2f}x lower median error" if ratio >= 1.0 else f" and a {1.0 / ratio:.2f}x higher median error"
+
+
 def _baseline_table(result) -> list[str]:
     """An adaptive volume beside the uniform default grid at the same points."""
     b = getattr(result, "baseline", None)
@@ -366,7 +373,7 @@ def _baseline_table(result) -> list[str]:
     lines = ["", "### Adaptive layout against the uniform default grid", "",
              f"The same query points and reference; the uniform default grid ({b['grid']}) baked with the same rays, "
              f"bounces and order. This volume has {b['probe_ratio']:.2f}x its probes"
-             + ("" if b["median_ratio"] is None else f" and a {b['median_ratio']:.2f}x lower median error") + ".", "",
+             + _ratio_words(b["median_ratio"]) + ".", "",
              "| points | volume | count | median | mean | p95 | bias |", "|---|---|---:|---:|---:|---:|---:|"]
     for kind in ("all", "surface", "free"):
         for which, label in (("uniform", f"uniform, {b['probe_count']} probes"),

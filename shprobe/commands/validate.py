@@ -165,7 +165,8 @@ def run(args) -> int:
         print(f"leak into the dark room: {result.leak['leak']:.2%} of the lit room's irradiance")
     if result.baseline is not None:
         b = result.baseline
-        ratio = "" if b["median_ratio"] is None else f": {b['median_ratio']:.2f}x lower"
+        r = b["median_ratio"]
+        ratio = "" if r is None else (f": {r:.2f}x lower" if r >= 1.0 else f": {1.0 / r:.2f}x higher")
         print(f"against the uniform default grid ({b['probe_count']} probes): median {b['uniform']['all'].median:.1%}, "
               f"this volume ({result.volume['probe_count']} probes, {b['probe_ratio']:.2f}x) "
               f"{b['volume']['all'].median:.1%}{ratio}")
