@@ -33,6 +33,7 @@ from . import query
 from .shade import GlossyModel, ShadeMode, shade
 from .validate import ValidateSettings, ValidationResult, validate
 from .fit import FitOptions, fit
+from .sampling import sample_points
 
 __all__ = [
     "__version__",
@@ -71,4 +72,5 @@ __all__ = [
     "ValidationResult",
     "fit",
     "FitOptions",
+    "sample_points",
 ]

@@ -8,18 +8,26 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-from .errors import ShprobeFileError
+from .errors import ShprobeError, ShprobeFileError
 
-__all__ = ["atomic_path"]
+__all__ = ["atomic_path", "os_error_message"]
+
+
+def os_error_message(exc: OSError) -> str:
+    """The operating system's reason for ``exc`` ("No space left on device"), without errno fields."""
+    return exc.strerror or str(exc) or type(exc).__name__
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it onto ``path`` on success.
 
-    On any exception the temporary file is removed and ``path`` is left untouched, so an
-    interrupted write never leaves a half-written output behind. ``suffix`` defaults to
-    the target's own (some writers choose the format from it).
+    On any exception, :class:`KeyboardInterrupt` and :class:`SystemExit` included, the
+    temporary file is removed and ``path`` is left untouched, so an interrupted write never
+    leaves a half-written output or a stray temporary file behind. An :class:`OSError` of the
+    file system while writing (a full disk, a read-only file system, no permission) is raised
+    as :class:`ShprobeFileError` naming ``path``. ``suffix`` defaults to the target's own (some
+    writers choose the format from it).
     """
     target = Path(path)
     if target.is_dir():
@@ -31,20 +39,25 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
             dir=target.parent,
         )
     except OSError as exc:
-        raise ShprobeFileError(target, f"cannot write here ({exc.strerror or exc})") from None
-    os.close(fd)
+        raise ShprobeFileError(target, f"cannot write here ({os_error_message(exc)})") from None
     tmp_path = Path(tmp)
-    # mkstemp creates 0600; give the output the permissions a plain open() would
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp_path, 0o666 & ~umask)
     try:
-        yield tmp_path
+        os.close(fd)
+        # mkstemp creates 0600; give the output the permissions a plain open() would
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_path, 0o666 & ~umask)
+        try:
+            yield tmp_path
+        except ShprobeError:
+            raise
+        except OSError as exc:
+            raise ShprobeFileError(target, f"cannot write ({os_error_message(exc)})") from None
         try:
             os.replace(tmp_path, target)
         except OSError as exc:
-            raise ShprobeFileError(target, f"cannot write ({exc.strerror or exc})") from None
+            raise ShprobeFileError(target, f"cannot write ({os_error_message(exc)})") from None
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+        with contextlib.suppress(OSError):
             tmp_path.unlink()
         raise

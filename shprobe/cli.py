@@ -1,8 +1,12 @@
 """The ``shprobe`` command line: one subcommand per stage.
 
 Each subcommand lives in :mod:`shprobe.commands` as a module with ``register(subparsers)``,
-which adds its parser and sets ``func``. Errors from bad input are one line on stderr and
-exit status 2; an interrupted run exits 130. No traceback reaches the user.
+which adds its parser and sets ``func``. Errors from bad input, and from the file system
+(a full disk, a read-only or missing folder), are one line on stderr and exit status 2; an
+interrupted run (Ctrl-C) exits 130 and a terminated one (SIGTERM) 143, both after removing
+any half-written output; a closed standard output (``shprobe ... | head``) ends the run
+quietly with 141. No traceback reaches the user. A command that has to compile Warp kernels
+says so on stderr first (:mod:`shprobe.commands._progress`).
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
 
 from . import __version__
@@ -19,6 +24,11 @@ from .errors import ShprobeError
 COMMAND_MODULES = ["sh", "scene", "bake", "fit", "reference", "render", "query", "validate", "bench"]
 
 EXIT_BAD_INPUT = 2
+#: Exit status of an interrupted run (128 + SIGINT), of a terminated one (128 + SIGTERM) and of
+#: one whose standard output was closed by its reader (128 + SIGPIPE), as a shell reports them.
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+EXIT_BROKEN_PIPE = 141
 
 
 class _Parser(argparse.ArgumentParser):
@@ -84,6 +94,38 @@ def check_paths(args) -> None:
             raise InvalidArgumentError(OUTPUT_ARGS[attr], "is empty")
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised wherever the program is, so that cleanup (temporary files) runs as on Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the process at once
+    raise Terminated()
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for an operating-system error: the file it names and the system's reason."""
+    from ._io import os_error_message
+
+    reason = os_error_message(exc)
+    if exc.filename is not None:
+        where = os.fsdecode(exc.filename)
+        if exc.filename2 is not None:
+            where += f" -> {os.fsdecode(exc.filename2)}"
+        return f"{where}: {reason}"
+    return reason
+
+
+def _quiet_broken_pipe() -> int:
+    """stdout's reader went away (``shprobe ... | head``): stop quietly, as a killed pipeline member does."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # the interpreter's final flush must not fail again
+    except (OSError, ValueError, AttributeError):
+        pass
+    return EXIT_BROKEN_PIPE
+
+
 def main(argv: list[str] | None = None) -> int:
     # A CPU-only machine makes Warp warn about the missing CUDA driver on every run.
     os.environ.setdefault("SHPROBE_WARP_LOG", "error")
@@ -93,19 +135,41 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
+        previous_sigterm = signal.signal(signal.SIGTERM, _on_sigterm)
+    except (ValueError, OSError):  # not the main thread: leave signals alone
+        previous_sigterm = None
+    name = f"shprobe {args.command}"
+    try:
         check_paths(args)
-        return int(args.func(args) or 0)
+        from .commands._progress import announce_compiles
+
+        with announce_compiles():
+            rc = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return rc
+    except BrokenPipeError:
+        return _quiet_broken_pipe()
     except ShprobeError as exc:
-        print(f"shprobe {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        # the file system refused a read or a write (full disk, read-only, no permission, no such folder)
+        print(f"{name}: error: {_os_error_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except MemoryError as exc:
         # numpy's message names the allocation ("Unable to allocate 7.11 PiB ..."): the sizes asked for are too large
-        print(f"shprobe {args.command}: error: out of memory ({exc}); ask for fewer probes, pixels or points",
+        print(f"{name}: error: out of memory ({exc}); ask for fewer probes, pixels or points",
               file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Terminated:
+        print(f"{name}: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
-        print(f"shprobe {args.command}: interrupted", file=sys.stderr)
-        return 130
+        print(f"{name}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        if previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, previous_sigterm)
 
 
 if __name__ == "__main__":  # pragma: no cover

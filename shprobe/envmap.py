@@ -13,7 +13,18 @@ import numpy as np
 from . import conventions as cv
 from .imageio import read_exr
 
-__all__ = ["ProceduralSky", "procedural_sky", "load_latlong"]
+__all__ = ["ProceduralSky", "procedural_sky", "load_latlong", "projection_image",
+           "MIN_PROJECTION_HEIGHT", "MIN_PROJECTION_WIDTH"]
+
+#: Smallest lat-long map projected as it is (rows, columns). SH projection sums each texel's
+#: radiance at its centre direction; on a map this coarse that point rule misses the integral over
+#: the texel (a 1 x 1 map, a constant sky of radiance L, would get ``L_10 = -sqrt(12 pi) L``
+#: instead of 0). :func:`projection_image`, which ``shprobe sh`` applies, repeats the texels of
+#: smaller maps until they reach this size. Against a float64 integral over the texels (each split
+#: 256 / height times per axis) of maps of random texels, the point rule's largest coefficient error
+#: at orders 2, 4 and 8 is 2.2-4.1 times ``L_00`` on a 1 x 1 map, 0.48-1.9 times on 2 x 4, 1.4-2.5%
+#: of it on 8 x 16 and 0.02% on 64 x 128; repeated to 64 x 128, every smaller size stays within 0.04%.
+MIN_PROJECTION_HEIGHT, MIN_PROJECTION_WIDTH = 64, 128
 
 
 @dataclass(frozen=True)
@@ -85,3 +96,20 @@ def load_latlong(source: str | os.PathLike | None) -> tuple[np.ndarray, str]:
     if source is None:
         return procedural_sky(), "procedural sky"
     return read_exr(source), os.fspath(source)
+
+
+def projection_image(image) -> np.ndarray:
+    """``image`` ``[H, W, C]`` with each texel repeated so that it has at least
+    :data:`MIN_PROJECTION_HEIGHT` rows and :data:`MIN_PROJECTION_WIDTH` columns.
+
+    Repeating a texel splits it into sub-texels of equal angular size that carry its radiance, so
+    the image shows the same light; summing at the sub-texels' centres then integrates each
+    original texel accurately. Maps at least that large are returned as they are.
+    """
+    img = np.asarray(image)
+    h, w = img.shape[:2]
+    ky = -(-MIN_PROJECTION_HEIGHT // h) if h < MIN_PROJECTION_HEIGHT else 1
+    kx = -(-MIN_PROJECTION_WIDTH // w) if w < MIN_PROJECTION_WIDTH else 1
+    if ky == 1 and kx == 1:
+        return img
+    return np.ascontiguousarray(np.repeat(np.repeat(img, ky, axis=0), kx, axis=1))

@@ -26,7 +26,8 @@ from .kernels import render as krender
 from .shade import GlossyModel, _enum, shade_tables
 from .volume import ProbeVolume
 
-__all__ = ["RenderMode", "render", "add_volume_arguments", "run_volume_render", "TONEMAPS"]
+__all__ = ["RenderMode", "render", "add_volume_arguments", "run_volume_render", "camera_from_args", "camera_text",
+           "check_volume_scene", "TONEMAPS", "DEFAULT_SIZE"]
 
 TONEMAPS = ("aces", "reinhard", "clamp")
 
@@ -100,7 +101,9 @@ def render(
     :data:`PROBE_RADIUS_FRACTION` of the smallest probe spacing. The blend options are those
     of :func:`shprobe.query.irradiance` (the VALIDITY mode blends with trilinear weights
     only, so every probe that touches a surface shows). ``warp_scene``: an already uploaded
-    ``scene.to_warp(device)`` to reuse.
+    ``scene.to_warp(device)`` to reuse. A volume baked for another scene (its recorded scene
+    fingerprint differs from ``scene.fingerprint()``) raises :class:`InvalidArgumentError`; one
+    that records no fingerprint is taken to belong to ``scene``.
     """
     if not isinstance(camera, Camera):
         raise InvalidArgumentError("camera", f"must be a shprobe.Camera, got {type(camera).__name__}")
@@ -111,6 +114,11 @@ def render(
         raise InvalidArgumentError("supersample", f"must be an integer in 1..16, got {supersample!r}")
     dev = resolve_device(device)
     host_vol = q._host_volume(volume)
+    from .validate import volume_scene_mismatch
+
+    mismatch = volume_scene_mismatch(host_vol, scene)
+    if mismatch is not None:
+        raise InvalidArgumentError("volume", f"{mismatch}; render it in the scene it was baked from")
     spacing = float(np.min(host_vol.grid.spacing))
     if probe_radius is None:
         probe_radius = PROBE_RADIUS_FRACTION * spacing
@@ -189,8 +197,47 @@ def add_volume_arguments(parser, mode_group=None) -> None:
         parser.add_argument("--tonemap", choices=TONEMAPS, default="aces", help="PNG tone mapping (default aces)")
 
 
+#: Image size of ``shprobe render`` without ``--size``, pixels.
+DEFAULT_SIZE = (256, 256)
+
+
+def camera_from_args(args, scene) -> tuple[Camera, bool]:
+    """The camera of a ``shprobe render`` command and whether it is the default one.
+
+    ``--camera EYE TARGET FOV`` (with ``--up``) when given, else the scene's default view
+    (:func:`shprobe.validate.default_camera`: the measured Cornell box view, the dark room of
+    two rooms, else a view from outside the bounds). ``--size`` defaults to :data:`DEFAULT_SIZE`.
+    """
+    size = tuple(getattr(args, "size", None) or DEFAULT_SIZE)
+    c = getattr(args, "camera", None)
+    if c is None:
+        from .validate import default_camera
+
+        return default_camera(scene, size), True
+    return Camera(eye=tuple(c[0:3]), target=tuple(c[3:6]), up=tuple(getattr(args, "up", (0.0, 1.0, 0.0))),
+                  fov_y=c[6], width=size[0], height=size[1]), False
+
+
+def camera_text(camera: Camera) -> str:
+    """``--camera`` arguments that give ``camera`` back (4 significant digits)."""
+    nums = [*camera.eye, *camera.target, camera.fov_y]
+    return " ".join(f"{float(v):.4g}" for v in nums)
+
+
+def check_volume_scene(volume: ProbeVolume, scene, volume_path, scene_name) -> None:
+    """Refuse, naming the file, a volume baked for another scene than ``scene`` (as ``shprobe validate`` does)."""
+    from .errors import VolumeFormatError
+    from .validate import volume_scene_mismatch
+
+    if volume_scene_mismatch(volume, scene) is not None:
+        raise VolumeFormatError(
+            volume_path, f"was baked for another scene than {scene_name} (scene fingerprints differ); "
+            "render it with the scene it was baked from")
+
+
 def run_volume_render(args) -> int:
     """Run ``shprobe render SCENE VOLUME --mode ...`` from parsed ``args``; writes the EXR (and PNG)."""
+    from .commands._progress import rgb_text
     from .imageio import write_exr, write_png
     from .scenes import resolve
 
@@ -206,19 +253,25 @@ def run_volume_render(args) -> int:
         raise InvalidArgumentError("--tonemap", f"must be one of {', '.join(TONEMAPS)}, got {tonemap!r}")
     volume = ProbeVolume.load(args.volume)
     scene = resolve(args.scene)
-    c = args.camera
-    camera = Camera(eye=tuple(c[0:3]), target=tuple(c[3:6]), up=tuple(getattr(args, "up", (0.0, 1.0, 0.0))),
-                    fov_y=c[6], width=args.size[0], height=args.size[1])
+    check_volume_scene(volume, scene, args.volume, args.scene)
+    camera, default = camera_from_args(args, scene)
+    mode = args.mode or RenderMode.FULL.value
     image = render(
-        scene, volume, camera, mode=args.mode or RenderMode.FULL.value, glossy_model=args.glossy_model,
+        scene, volume, camera, mode=mode, glossy_model=args.glossy_model,
         supersample=args.supersample, probe_radius=args.probe_radius, normal_bias=args.normal_bias,
         view_bias=args.view_bias, validity=not args.no_validity, backface=not args.no_backface,
         visibility=not args.no_visibility, device=getattr(args, "device", None) or "cpu",
         threads=getattr(args, "threads", None),
     )
     write_exr(args.output, image)
+    unit = "W/m^2" if mode == RenderMode.IRRADIANCE.value else "W/(sr m^2)"
+    quantity = "irradiance" if mode == RenderMode.IRRADIANCE.value else "radiance"
+    print(f"wrote {args.output}: {camera.width}x{camera.height}, mode {mode}, "
+          f"mean {quantity} {rgb_text(image.reshape(-1, 3).mean(axis=0, dtype=np.float64))} {unit}")
     if getattr(args, "png", None):
-        write_png(args.png, image, exposure=float(getattr(args, "exposure", 0.0) or 0.0), operator=tonemap)
-    mean = np.round(image.reshape(-1, 3).mean(axis=0), 4).tolist()
-    print(f"{args.output}: {camera.width}x{camera.height}, mode {args.mode or 'full'}, mean {mean}")
+        exposure = float(getattr(args, "exposure", 0.0) or 0.0)
+        write_png(args.png, image, exposure=exposure, operator=tonemap)
+        print(f"wrote {args.png}: tone-mapped ({tonemap}, exposure {exposure:g} stops)")
+    if default:
+        print(f"camera: the default view of {args.scene} (--camera {camera_text(camera)})")
     return 0

@@ -169,3 +169,64 @@ def test_power_heuristic():
     np.testing.assert_allclose(w[1:], 1.0)
     assert w[0] == 0.0
     assert smp.power_heuristic(a, b)[2] == pytest.approx(0.8)
+
+
+# --------------------------------------------------------------------------- points in a scene
+
+
+def test_sample_points_in_the_cornell_box():
+    import shprobe
+    from shprobe.validate import sample_points as validate_points
+
+    scene = shprobe.scenes.load("cornell_box")
+    pts = shprobe.sample_points(scene, 120, seed=4, free_fraction=0.25)
+    assert isinstance(pts, smp.SamplePoints) and len(pts) == pts.count == 120
+    assert pts.points.shape == (120, 3) and pts.normals.shape == (120, 3) and pts.on_surface.dtype == bool
+    np.testing.assert_allclose(np.linalg.norm(pts.normals, axis=1), 1.0, rtol=1e-12)
+    assert int(pts.on_surface.sum()) == 90  # round(0.25 * 120) in free space
+    lo, hi = scene.bounds
+    assert np.all(pts.points >= lo - 1e-3) and np.all(pts.points <= hi + 1e-3)
+    diag = float(np.linalg.norm(hi - lo))
+    # free points keep clear of surfaces; surface points sit the offset off theirs
+    assert np.all(pts.surface_distance[~pts.on_surface] > 1e-3 * diag)
+    np.testing.assert_allclose(pts.surface_distance[pts.on_surface], 1e-3 * diag)
+    # the points validate measures at, by name too, and seeded
+    q = validate_points(scene, 120, seed=4, free_fraction=0.25)
+    np.testing.assert_array_equal(pts.points, q.points)
+    np.testing.assert_array_equal(shprobe.sample_points("cornell_box", 120, seed=4).normals, pts.normals)
+    assert not np.array_equal(shprobe.sample_points(scene, 120, seed=5).points, pts.points)
+
+
+def test_sample_points_keep_clear_of_the_probes():
+    import shprobe
+
+    scene = shprobe.scenes.load("cornell_box")
+    grid = shprobe.ProbeGrid.fit(scene, spacing=0.14)
+    from _query_volumes import synthetic_volume
+
+    vol = synthetic_volume(grid, np.zeros((grid.probe_count, 9, 3)))
+    clearance = 0.3 * float(np.min(grid.spacing))
+
+    def nearest_probe(points):
+        return np.linalg.norm(points[:, None, :] - vol.positions()[None, :, :], axis=2).min(axis=1)
+
+    assert nearest_probe(shprobe.sample_points(scene, 200, seed=1).points).min() < clearance  # without the volume
+    pts = shprobe.sample_points(scene, 200, seed=1, volume=vol, probe_clearance=0.3)
+    assert nearest_probe(pts.points).min() >= clearance * (1 - 1e-9)
+
+
+@pytest.mark.parametrize("kwargs, argument", [
+    ({"count": 0}, "count"), ({"count": 2.5}, "count"), ({"seed": -1}, "seed"),
+    ({"free_fraction": 1.5}, "free_fraction"),
+    ({"free_fraction": float("nan")}, "free_fraction"), ({"surface_offset": -0.1}, "surface_offset"),
+    ({"volume": "v.npz"}, "volume"), ({"scene": 3}, "scene"),
+])
+def test_sample_points_refuses_bad_arguments(kwargs, argument):
+    import shprobe
+    from shprobe.errors import InvalidArgumentError
+
+    args = {"scene": "cornell_box", "count": 10, **kwargs}
+    scene, count = args.pop("scene"), args.pop("count")
+    with pytest.raises(InvalidArgumentError) as info:
+        shprobe.sample_points(scene, count, **args)
+    assert info.value.argument == argument

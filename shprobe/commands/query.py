@@ -77,6 +77,8 @@ def run(args) -> int:
     with atomic_path(out, suffix=".npy") as tmp:
         with open(tmp, "wb") as f:
             np.save(f, np.asarray(e, dtype=np.float32))
-    mean = np.round(np.asarray(e).mean(axis=0), 4).tolist() if e.shape[0] else "-"
-    print(f"{out}: {e.shape[0]} points, mean irradiance {mean} W/m^2")
+    from ._progress import rgb_text
+
+    mean = f"{rgb_text(np.asarray(e, dtype=np.float64).mean(axis=0))} W/m^2" if e.shape[0] else "-"
+    print(f"wrote {out}: {e.shape[0]} points, mean irradiance {mean}")
     return 0

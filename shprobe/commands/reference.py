@@ -58,6 +58,7 @@ def load_npy(path: str) -> np.ndarray:
 def _run(args) -> int:
     from .. import reference
     from ..scenes import resolve
+    from ._progress import rgb_text
 
     scene = resolve(args.scene)
     points = load_npy(args.points)
@@ -66,6 +67,19 @@ def _run(args) -> int:
     with atomic_path(args.output, suffix=".npz") as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, mean=est.mean, stderr=est.stderr, spp=est.spp, seed=args.seed)
-    rel = float(np.max(est.stderr / np.maximum(est.mean, 1e-30))) if est.spp > 1 else float("nan")
-    print(f"{args.output}: irradiance at {est.mean.shape[0]} points, {est.spp} spp, max relative stderr {rel:.3g}")
+    print(f"wrote {args.output}: irradiance at {est.mean.shape[0]} points, {est.spp} spp, "
+          f"mean {rgb_text(est.mean.mean(axis=0))} W/m^2, {_noise_text(est)}")
     return 0
+
+
+def _noise_text(est) -> str:
+    """The largest relative standard error over the points and channels that receive light."""
+    from ._progress import percent_text
+
+    if est.spp < 2:
+        return "no standard error from 1 sample per point"
+    lit = est.mean > 0.0
+    if not lit.any():
+        return "no point receives light"
+    rel = float(np.max(est.stderr[lit] / est.mean[lit]))
+    return f"largest relative standard error {percent_text(rel)}"

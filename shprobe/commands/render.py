@@ -2,7 +2,9 @@
 
 ``--reference`` renders with the Embree path tracer (the ground truth); ``VOLUME --mode M``
 shades Warp primary rays from a baked probe volume (:mod:`shprobe.render`). The two are
-an exclusive group.
+an exclusive group. Without ``--camera`` the scene's default view is used (the view
+``shprobe validate`` renders; :func:`shprobe.render.camera_from_args`), at ``--size``
+(default 256 x 256). Every file written is named on stdout.
 """
 
 from __future__ import annotations
@@ -24,12 +26,14 @@ def register(subparsers) -> None:
     from ..render import add_volume_arguments
 
     add_volume_arguments(parser, mode)
-    parser.add_argument("--camera", type=float, nargs=7, required=True,
+    parser.add_argument("--camera", type=float, nargs=7, default=None,
                         metavar=("EYE_X", "EYE_Y", "EYE_Z", "TARGET_X", "TARGET_Y", "TARGET_Z", "FOV"),
-                        help="eye and target positions (metres) and vertical field of view (degrees)")
+                        help="eye and target positions (metres) and vertical field of view (degrees); default: "
+                        "the scene's default view (the one `shprobe validate` renders)")
     parser.add_argument("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), metavar=("X", "Y", "Z"),
                         help="camera up direction (default 0 1 0)")
-    parser.add_argument("--size", type=int, nargs=2, required=True, metavar=("W", "H"), help="image size, pixels")
+    parser.add_argument("--size", type=int, nargs=2, default=None, metavar=("W", "H"),
+                        help="image size, pixels (default 256 256)")
     parser.add_argument("-o", "--output", required=True, metavar="IMAGE.exr", help="linear RGB EXR")
     parser.add_argument("--png", metavar="IMAGE.png", help="also write a tone-mapped PNG preview")
     parser.add_argument("--exposure", type=float, default=0.0, help="PNG exposure, stops (default 0)")
@@ -48,9 +52,10 @@ def _run(args) -> int:
     if args.volume is not None:
         raise InvalidArgumentError("VOLUME", "a probe volume is shaded with --mode, not --reference")
     from .. import reference
-    from ..camera import Camera
     from ..imageio import write_exr, write_png
+    from ..render import camera_from_args, camera_text
     from ..scenes import resolve
+    from ._progress import rgb_text
 
     if args.png:
         try:  # fail before a long render, not after it
@@ -58,17 +63,19 @@ def _run(args) -> int:
         except ImportError:
             raise InvalidArgumentError("--png", "PNG output needs Pillow, which is not installed") from None
     scene = resolve(args.scene)
-    c = args.camera
-    camera = Camera(eye=tuple(c[0:3]), target=tuple(c[3:6]), up=tuple(args.up), fov_y=c[6],
-                    width=args.size[0], height=args.size[1])
-    if args.reference:
-        est = reference.render(scene, camera, **transport_kwargs(args))
+    camera, default = camera_from_args(args, scene)
+    est = reference.render(scene, camera, **transport_kwargs(args))
     image = est.mean.astype(np.float32)
     write_exr(args.output, image)
+    print(f"wrote {args.output}: {camera.width}x{camera.height}, {est.spp} spp, "
+          f"mean radiance {rgb_text(est.mean.reshape(-1, 3).mean(axis=0))} W/(sr m^2)")
     if args.stderr:
         write_exr(args.stderr, est.stderr.astype(np.float32))
+        print(f"wrote {args.stderr}: per-pixel standard error of the mean")
     if args.png:
-        write_png(args.png, image, exposure=args.exposure, operator=getattr(args, "tonemap", "aces"))
-    print(f"{args.output}: {camera.width}x{camera.height}, {est.spp} spp, "
-          f"mean radiance {np.round(est.mean.reshape(-1, 3).mean(axis=0), 4).tolist()}")
+        operator = getattr(args, "tonemap", "aces")
+        write_png(args.png, image, exposure=args.exposure, operator=operator)
+        print(f"wrote {args.png}: tone-mapped ({operator}, exposure {args.exposure:g} stops)")
+    if default:
+        print(f"camera: the default view of {args.scene} (--camera {camera_text(camera)})")
     return 0

@@ -16,9 +16,10 @@ import numpy as np
 
 from .. import conventions as cv
 from .. import sh
-from ..envmap import load_latlong
+from ..envmap import load_latlong, projection_image
 from ..errors import InvalidArgumentError
 from ..imageio import write_exr
+from ._progress import number_text, percent_text
 
 #: Normals on which the truncation error is measured (spherical Fibonacci lattice).
 ERROR_NORMALS = 1000
@@ -113,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
     if args.irradiance_width < 2:
         raise InvalidArgumentError("--irradiance-width", f"must be at least 2, got {args.irradiance_width}")
     image, name = load_latlong(args.envmap)
-    coeffs = sh.project_latlong(image, order, device=args.device)
+    # a map of few texels is projected from a copy with its texels repeated (the same light)
+    fine = projection_image(image)
+    coeffs = sh.project_latlong(fine, order, device=args.device)
     kind = sh.WindowKind(args.window)
     cutoff = None
     if kind is sh.WindowKind.AUTO:
@@ -122,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     elif kind is not sh.WindowKind.NONE:
         cutoff = float(order + 1)
         coeffs = sh.window(coeffs, kind)
-    err = truncation_error(coeffs, image, device=args.device)
+    err = truncation_error(coeffs, fine, device=args.device)
 
     if args.irradiance_out:
         emap = _irradiance_map(coeffs, args.irradiance_width, args.device)
@@ -147,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
             doc["irradiance_out"] = str(args.irradiance_out)
         json.dump(doc, sys.stdout, indent=2)
         sys.stdout.write("\n")
+        if args.irradiance_out:  # stdout holds only the JSON document
+            print(f"wrote {args.irradiance_out}", file=sys.stderr)
         return 0
 
     out = sys.stdout
@@ -164,10 +169,11 @@ def run(args: argparse.Namespace) -> int:
             out.write(f"  {l:>2} {m:>3} {k:>5} {vals}\n")
     out.write(
         f"irradiance truncation error over {err['normals']} normals (|E_sh - E| / mean E, luminance): "
-        f"mean {100 * err['mean']:.3f}%, max {100 * err['max']:.3f}%\n"
+        f"mean {percent_text(err['mean'])}, max {percent_text(err['max'])}\n"
     )
     if err["min_irradiance_sh"] < 0:
-        out.write(f"note: the SH irradiance goes negative (min {err['min_irradiance_sh']:.4g}); try --window auto\n")
+        out.write(f"note: the SH irradiance goes negative (min {number_text(err['min_irradiance_sh'])} W/m^2); "
+                  "try --window auto\n")
     if args.irradiance_out:
         out.write(f"wrote {args.irradiance_out}\n")
     return 0
