@@ -913,6 +913,7 @@ def bake(
             "pass_rays": s.pass_rays,
             "pass_count": s.pass_count,
             "segments_traced": int(out["segments"].sum()),
+            "segments_traced_this_run": int(baker.segments_traced),
             "rays_traced": int(out["sample_count"].sum()),
             "bake_seconds_this_run": elapsed,
             "kernel_load_seconds": baker.kernel_load_s,

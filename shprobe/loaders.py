@@ -843,7 +843,10 @@ Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 def load_manifest(path: str | os.PathLike) -> Scene:
     """A scene from a TOML manifest (see the module docstring for the keys)."""
-    import tomllib
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10: the same parser as the tomli package
+        import tomli as tomllib
 
     p = _existing(path)
     try:

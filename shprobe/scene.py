@@ -270,6 +270,11 @@ class EnvironmentLight:
         self.intensity = float(self.intensity)
         if not np.isfinite(self.intensity) or self.intensity < 0:
             raise InvalidArgumentError("intensity", f"must be finite and non-negative, got {self.intensity}")
+        from .imageio import MAX_TEXEL
+
+        if float(img.max(initial=0.0)) * self.intensity > MAX_TEXEL:
+            raise InvalidArgumentError("intensity", f"radiance {float(img.max()):.3g} x intensity {self.intensity:.3g} "
+                                                    f"is beyond what float32 light transport can carry ({MAX_TEXEL:.2g})")
         self.rotation = float(self.rotation)
         if not np.isfinite(self.rotation):
             raise InvalidArgumentError("rotation", f"must be finite, got {self.rotation}")
@@ -796,7 +801,7 @@ class Scene:
             lines.append(
                 f"environment: {env.name or '(image)'} {env.width}x{env.height}, intensity {env.intensity:.6g}, "
                 f"rotation {np.rad2deg(env.rotation):.3g} deg, mean radiance "
-                f"{np.round(env.average_radiance(), 4).tolist()} W/(sr m^2)"
+                f"{[float(f'{v:.4g}') for v in env.average_radiance()]} W/(sr m^2)"
             )
         else:
             lines.append("environment: none")

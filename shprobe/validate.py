@@ -488,6 +488,10 @@ def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.
     redrawn. Raises :class:`InvalidArgumentError` when too few can be found.
     """
     count = _check_positive_int("points", count)
+    for name, value in (("free_fraction", free_fraction), ("surface_offset", surface_offset),
+                        ("probe_clearance", probe_clearance)):
+        if not (isinstance(value, (int, float, np.floating)) and 0.0 <= float(value) <= 1.0):
+            raise InvalidArgumentError(name, f"must be a number in [0, 1], got {value!r}")
     rng = np.random.default_rng(seed)
     prepared = prepared if prepared is not None else _prepared(scene)
     s_lo, s_hi = scene.bounds

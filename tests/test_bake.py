@@ -647,3 +647,22 @@ def test_a_scene_without_light_is_refused_or_warned(tmp_path, capsys):
     scene = load_scene(mesh)
     with pytest.warns(DarkSceneWarning, match="has no light"):
         bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2)), rays_per_probe=16)
+
+
+def test_resumed_cli_bake_reports_this_runs_rate(tmp_path, capsys):
+    """The summary's rays/s count only the segments traced in this run, not the resumed bricks'."""
+    from shprobe.cli import main
+
+    out = tmp_path / "v.npz"
+    cornell = scenes.load("cornell_box")
+    grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
+    opts = dict(rays_per_probe=64, bounces=2, order=1, seed=1)
+    with pytest.raises(BakeInterrupted):
+        bake(cornell, grid, checkpoint=tmp_path / "v.npz.partial", brick_size=9, stop_after_bricks=2, **opts)
+    args = ["bake", "cornell_box", "--resolution", "3", "3", "3", "--rays", "64", "--bounces", "2", "--order", "1",
+            "--seed", "1", "--no-progress", "-o", str(out), "--resume"]
+    assert main(args) == 0
+    capsys.readouterr()
+    meta = ProbeVolume.load(out).metadata
+    assert 0 < meta["segments_traced_this_run"] < meta["segments_traced"]
+    assert meta["resumed_probes"] == 18

@@ -429,3 +429,13 @@ def test_a_mesh_without_lights_is_dark(tmp_path):
     sky = EnvironmentLight(np.zeros((4, 8, 3), np.float32) + np.float32([0, 0, 1e-3]))
     lit = Scene(pos, idx, mids, scene.materials, environment=sky)
     assert not lit.is_dark and lit.light_sources() == "environment"
+
+
+def test_environment_too_bright_for_float32_is_refused():
+    from shprobe.imageio import MAX_TEXEL
+    from shprobe.scene import EnvironmentLight
+
+    img = np.full((4, 8, 3), 1.0e20, np.float32)
+    EnvironmentLight(img, intensity=MAX_TEXEL / 2e20)
+    with pytest.raises(InvalidArgumentError, match="float32"):
+        EnvironmentLight(img, intensity=MAX_TEXEL / 1e19)

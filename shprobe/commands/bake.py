@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from shprobe.adaptive import UNIFORM_DEFAULT_PROBES_LONGEST_AXIS
+from shprobe.commands._progress import number_text
 from shprobe.grid import ProbeLayout
 
 #: Probes along the longest axis of the scene for ``--layout walls|centres`` without --spacing or --resolution.
@@ -156,7 +157,7 @@ def run(args) -> int:
         bar.n = min(float(p.probes_done), float(p.probe_count))
         tracing_s = p.elapsed_s - p.kernel_load_s  # compile time on a cold cache is not tracing
         rate = p.segments_traced / tracing_s if tracing_s > 0 else 0.0
-        bar.set_postfix_str(f"{rate / 1e6:.2f} M rays/s", refresh=False)
+        bar.set_postfix_str(f"{number_text(rate / 1e6)} M rays/s", refresh=False)
         bar.refresh()
 
     t0 = time.perf_counter()
@@ -203,11 +204,12 @@ def run(args) -> int:
     meta = volume.metadata
     load_s = meta["kernel_load_seconds"]
     tracing_s = max(meta["bake_seconds_this_run"] - load_s, 1e-9)
+    this_run = meta["segments_traced_this_run"]  # a resumed bake's earlier bricks took no time now
     compiled = f" ({load_s:.1f} s of it compiling kernels)" if load_s >= 0.5 else ""  # a warm cache loads in ms
     print(
         f"wrote {path}: {volume.probe_count} probes, order {volume.order}, "
         f"{int(volume.sample_count.max())} rays/probe, {states[1]} relocated, {states[2]} invalid (dilated); "
-        f"{meta['segments_traced'] / tracing_s / 1e6:.2f} M rays/s, {seconds:.1f} s{compiled}"
+        f"{number_text(this_run / tracing_s / 1e6)} M rays/s, {seconds:.1f} s{compiled}"
     )
     if fitted is not None:
         from shprobe.commands.fit import summary
