@@ -23,7 +23,7 @@ import functools
 import warp as wp
 
 from .interpolate import VolumeData, corner_weights, lobe_vector
-from .scene import SceneData, env_radiance, sun_radiance, triangle_normal
+from .scene import SceneData, env_radiance, sun_radiance, texture_at, triangle_normal
 from .shade import MODE_DIFFUSE, MODE_FULL, MODE_GLOSSY, MODE_IRRADIANCE, ShadeTables, shade_point_func
 from .sh import sh_basis_func
 
@@ -236,8 +236,9 @@ def render_kernel(order: int):
             shade_mode = MODE_GLOSSY
         elif mode == RENDER_IRRADIANCE:
             shade_mode = MODE_IRRADIANCE
-        colour = shade_point(vol, tables, p, n, wo, materials.base_color[mat], materials.roughness[mat],
-                             materials.metallic[mat], shade_mode)
+        base_color = wp.cw_mul(materials.base_color[mat], texture_at(scene, q.face, q.u, q.v))
+        colour = shade_point(vol, tables, p, n, wo, base_color, materials.roughness[mat], materials.metallic[mat],
+                             shade_mode)
         if mode != RENDER_IRRADIANCE:
             colour += materials.emission[mat]
         out[i] = colour

@@ -358,6 +358,19 @@ def texture_sample(scene: SceneData, texture: int, uv: wp.vec2) -> wp.vec3:
 
 
 @wp.func
+def texture_at(scene: SceneData, tri: int, bary_u: float, bary_v: float) -> wp.vec3:
+    """The base-colour texture of triangle ``tri``'s material at a point (barycentrics as
+    :func:`surface_albedo_at`), or ``(1, 1, 1)`` when it has none: the factor the material's base colour is
+    multiplied by there."""
+    m = scene.material_ids[tri]
+    texture = scene.material_texture[m]
+    if texture < 0:
+        return wp.vec3(1.0)
+    uv = scene.uvs[3 * tri] * bary_u + scene.uvs[3 * tri + 1] * bary_v + scene.uvs[3 * tri + 2] * (1.0 - bary_u - bary_v)
+    return texture_sample(scene, texture, uv)
+
+
+@wp.func
 def surface_albedo_at(scene: SceneData, tri: int, bary_u: float, bary_v: float) -> wp.vec3:
     """Transport albedo at a point of triangle ``tri``: its texture (if any) sampled at the point's ``uv``.
 
@@ -365,11 +378,9 @@ def surface_albedo_at(scene: SceneData, tri: int, bary_u: float, bary_v: float) 
     ``bary_u p0 + bary_v p1 + (1 - bary_u - bary_v) p2``. Untextured: :func:`surface_albedo`.
     """
     m = scene.material_ids[tri]
-    texture = scene.material_texture[m]
-    if texture < 0:
+    if scene.material_texture[m] < 0:
         return scene.albedo[m]
-    uv = scene.uvs[3 * tri] * bary_u + scene.uvs[3 * tri + 1] * bary_v + scene.uvs[3 * tri + 2] * (1.0 - bary_u - bary_v)
-    return wp.cw_mul(scene.albedo_factor[m], texture_sample(scene, texture, uv))
+    return wp.cw_mul(scene.albedo_factor[m], texture_at(scene, tri, bary_u, bary_v))
 
 
 @wp.func

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from shprobe import scenes
+from shprobe.bake import bake
 from shprobe.camera import Camera
 from shprobe.envmap import procedural_sky
 from shprobe.errors import InvalidArgumentError, VolumeFormatError
@@ -222,3 +224,32 @@ def test_render_through_the_cli_for_every_mode(tmp_path, rng, capsys):
     err = capsys.readouterr().err
     assert info.value.code == 2 and "--mode" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.exr").exists()
+
+
+def test_render_samples_base_colour_textures(tmp_path):
+    """A textured quad under a sky: each checker renders as its texel colour times the blended irradiance."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _textured import checker_texels, quad_point, srgb_to_linear, write_obj_quad
+
+    from shprobe.loaders import load_scene
+
+    colours = [(200, 60, 30), (40, 120, 220)]
+    name = write_obj_quad(tmp_path, checker_texels(colours)).name
+    (tmp_path / "s.toml").write_text(f'[[mesh]]\npath = "{name}"\n[environment]\ncolor = [1.0, 1.0, 1.0]\n')
+    scene = load_scene(tmp_path / "s.toml")
+    volume = bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2), margin=0.5), rays_per_probe=64, bounces=1)
+    camera = Camera(eye=(0.0, 3.0, 0.001), target=(0.0, 0.0, 0.0), fov_y=30.0, width=64, height=64)
+    img = render(scene, volume, camera, mode="diffuse")
+    # the checker centres (OBJ: v up the image), projected to pixels by ray casting the camera's own rays
+    origins, dirs = camera.generate_rays()
+    hit = origins + dirs * (-origins[:, 1:2] / dirs[:, 1:2])  # where each pixel's ray meets y = 0
+    for r in range(2):
+        for c in range(2):
+            p = quad_point((c + 0.5) / 2, 1.0 - (r + 0.5) / 2)
+            pixel = int(np.argmin(np.linalg.norm(hit - p, axis=1)))
+            albedo = srgb_to_linear(np.asarray(colours[(r + c) % 2]) / 255.0)
+            e = volume.irradiance(hit[pixel][None] + [0.0, 1e-3, 0.0], np.array([[0.0, 1.0, 0.0]]))[0]
+            got = img.reshape(-1, 3)[pixel]
+            assert np.allclose(got, albedo * e / np.pi, rtol=0.05), (r, c, got, albedo * e / np.pi)
