@@ -239,6 +239,31 @@ def test_blend_is_continuous_across_level_boundaries(two_rooms, grid, volume):
     assert jump(dataclasses.replace(volume, coefficients=perturbed)) > 10 * jump(volume)
 
 
+def test_stitching_shrinks_the_weighted_blends_level_seams(two_rooms, grid, volume):
+    """With the DDGI weights on, each corner's back-face and visibility factors differ between the coarse face's
+    probes and the fine face's, so even a stitched volume jumps a little at a level boundary (docs/accuracy.md
+    measures it); stitching still makes the typical jump several times smaller than the probes' own light does."""
+    from shprobe.query import default_biases
+
+    loose = AdaptiveGrid.fit(two_rooms, PlacementOptions(seamless=False))
+    unstitched = shprobe.bake(two_rooms, loose, rays_per_probe=64, bounces=2, seed=3)
+    rng = np.random.default_rng(9)
+    local, axis_n = _level_faces(grid, 400, rng)
+    normals = rng.normal(size=local.shape)
+    unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    nb, _ = default_biases(volume, None, None, visibility=True, has_view=False)
+    eps = 1e-4 * float(grid.lattice_spacing.min())
+    world = lambda x: grid.origin + x @ grid.rotation.T  # noqa: E731
+    face = local - nb * unit  # the biased points sit on the faces
+
+    def median_jump(vol):
+        a = irradiance_f64(vol, world(face - eps * axis_n), normals)
+        b = irradiance_f64(vol, world(face + eps * axis_n), normals)
+        return float(np.median(np.abs(a - b).sum(axis=1) / np.maximum(np.abs(a + b).sum(axis=1), 1e-12)))
+
+    assert median_jump(volume) < 0.5 * median_jump(unstitched)
+
+
 # --------------------------------------------------------------------------- stages
 
 
