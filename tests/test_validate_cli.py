@@ -185,3 +185,18 @@ def test_strict_exit_status_follows_the_checks(tmp_path, capsys):
     assert checks, "the Cornell box has accuracy targets"
     assert code == (0 if all(c["passed"] for c in checks) else 1)
     capsys.readouterr()
+
+
+def test_full_run_figures_agree_with_the_kept_metrics():
+    """The figures `validate --quick` quotes for a built-in scene are those of its kept full run."""
+    import json
+    from pathlib import Path
+
+    from shprobe.validate import full_run_figures
+
+    docs = Path(__file__).resolve().parent.parent / "docs" / "accuracy"
+    for scene in ("cornell_box", "two_rooms", "courtyard", "furnace", "box_field", "atrium"):
+        fig = full_run_figures(scene)
+        lum = json.loads((docs / f"{scene}_adaptive.metrics.json").read_text())["irradiance"]["luminance"]
+        assert abs(fig["median"] - lum["median"]) < 1e-4 and abs(fig["p95"] - lum["p95"]) < 1e-4
+    assert full_run_figures("no_such_scene") is None

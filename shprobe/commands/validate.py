@@ -86,7 +86,7 @@ def _print_smoke(result, scene: str) -> None:
     full = full_run_figures(result.scene)
     if full is not None:
         print(f"a full run of the defaults measured on {result.scene}: median {full['median']:.1%}, p95 "
-              f"{full['p95']:.1%} with {full['layout']} (docs/accuracy.md)")
+              f"{full['p95']:.1%} ({full['layout']}; docs/accuracy.md)")
     print(f"for figures to quote: shprobe validate {scene} --report DIR (full sizes, minutes on a CPU)")
 
 
