@@ -41,17 +41,21 @@ def _query_records(*, quick: bool, device: str, threads=None, repeats=None) -> l
         cuda_count = 100_000 if quick else 64_000_000
         rows += [r for r in bench_query.bench(device, cuda_count, numpy_count, repeats, True)
                  if not r["impl"].startswith("numpy")]
-    base = {r["weights"]: r["per_second"] for r in rows if r["impl"].startswith("numpy")}
+    base = {(r["weights"], r.get("layout")): r["per_second"] for r in rows if r["impl"].startswith("numpy")}
+    vs_uniform = bench_query.uniform_ratios(rows)
     records = []
     for r in rows:
         if threads is not None and r["impl"] == "warp cpu" and r["threads"] not in threads:
             continue
         rec = {"benchmark": "query" if r["stage"] == "irradiance" else "query_shade", "weights": r["weights"],
-               "points": r["points"],
+               "points": r["points"], "layout": r.get("layout", "uniform"),
                "impl": r["impl"], "threads": r["threads"], "count": r["count"], "seconds": r["seconds"],
                "value": r["per_second"] / 1e6, "unit": "Mpoint/s"}
         if rec["benchmark"] == "query" and not r["impl"].startswith("numpy"):
-            rec["ratio_vs_numpy"] = r["per_second"] / base[r["weights"]]  # numpy's random-order figure
+            rec["ratio_vs_numpy"] = r["per_second"] / base[(r["weights"], r.get("layout"))]  # numpy's random order
+            key = (r["weights"], r["points"], r["impl"], r["threads"])
+            if rec["layout"] == "adaptive" and key in vs_uniform:
+                rec["ratio_vs_uniform"] = vs_uniform[key]  # the uniform layout's same row
         records.append(rec)
     return records
 
@@ -111,6 +115,8 @@ def _what(r: dict) -> str:
         parts.append(f"order {r['order']}")
     if "weights" in r:
         parts.append(r["weights"])
+    if r.get("layout", "uniform") != "uniform":
+        parts.append(r["layout"])
     if r.get("points", "random") != "random":
         parts.append(f"{r['points']} points")
     return " ".join(str(p) for p in parts if p)
@@ -121,6 +127,8 @@ def _cells(r: dict) -> tuple[str, str, str]:
     ratio = ""
     if "ratio_vs_embreex" in r:
         ratio = f"{r['ratio_vs_embreex']:.2f}x embreex"
+    elif "ratio_vs_uniform" in r:
+        ratio = f"{r['ratio_vs_uniform']:.2f}x uniform"
     elif "ratio_vs_numpy" in r:
         ratio = f"{r['ratio_vs_numpy']:.1f}x numpy"
     elif "ratio_vs_bake" in r:

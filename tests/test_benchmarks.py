@@ -95,12 +95,23 @@ def test_fit_records_pair_with_their_bake(quick_doc):
 
 def test_numpy_anchored_records(quick_doc):
     res = quick_doc["results"]
-    for name, key in (("sh_projection", "order"), ("sh_irradiance", "order"), ("query", "weights")):
-        base = {r[key]: r for r in res if r["benchmark"] == name and r["impl"] == "numpy float64"}
+    for name, key in (("sh_projection", ("order",)), ("sh_irradiance", ("order",)), ("query", ("weights", "layout"))):
+        base = {tuple(r.get(k) for k in key): r for r in res if r["benchmark"] == name and r["impl"] == "numpy float64"}
         warp_rows = [r for r in res if r["benchmark"] == name and r["impl"].startswith("warp")]
         assert base and warp_rows
         for r in warp_rows:
-            assert r["ratio_vs_numpy"] == pytest.approx(r["value"] / base[r[key]]["value"], rel=1e-9)
+            anchor = base[tuple(r.get(k) for k in key)]
+            assert r["ratio_vs_numpy"] == pytest.approx(r["value"] / anchor["value"], rel=1e-9)
+
+
+def test_adaptive_query_records_pair_with_the_uniform_layout(quick_doc):
+    res = [r for r in quick_doc["results"] if r["benchmark"] == "query"]
+    adaptive = [r for r in res if r["layout"] == "adaptive" and r["impl"].startswith("warp")]
+    assert {r["weights"] for r in adaptive} == {"trilinear", "ddgi"}
+    for r in adaptive:
+        (twin,) = [u for u in res if u["layout"] == "uniform" and all(u[k] == r[k] for k in
+                                                                      ("weights", "points", "impl", "threads"))]
+        assert r["ratio_vs_uniform"] == pytest.approx(r["value"] / twin["value"], rel=1e-9)
 
 
 def test_reference_records_pair_with_raw_embree(quick_doc):
