@@ -27,6 +27,7 @@ from . import scenes
 from .camera import Camera
 from . import reference
 from .grid import ProbeGrid, ProbeLayout
+from .adaptive import AdaptiveGrid, PlacementOptions
 from .volume import ProbeVolume
 from .bake import BakeSettings, bake
 from . import query
@@ -59,6 +60,8 @@ __all__ = [
     "EnvironmentLight",
     "scenes",
     "ProbeGrid",
+    "AdaptiveGrid",
+    "PlacementOptions",
     "ProbeLayout",
     "ProbeVolume",
     "BakeSettings",
