@@ -9,7 +9,11 @@ al., "Dynamic Diffuse Global Illumination with Ray-Traced Irradiance Fields", JC
    towards the viewer; zero when no view directions are given).
 2. ``p_b``'s continuous lattice coordinates ``g = R^T (p_b - origin) / spacing`` are clamped
    to ``[0, resolution - 1]`` (points outside the volume take the border's values); the
-   cell's corner ``base = min(floor(g), resolution - 2)`` and ``alpha = g - base``.
+   cell's corner ``base = min(floor(g), resolution - 2)`` and ``alpha = g - base``. An
+   adaptive volume (``vol.octree``, :mod:`shprobe.adaptive`) instead reads the leaf that
+   covers ``p_b``'s finest-lattice cell from its indirection grid (:func:`leaf_at`, clamped the
+   same way), takes that leaf's eight corner probes and ``alpha`` the point's fractions in the
+   leaf, clamped to ``[0, 1]``.
 3. Each of the eight corner probes ``c`` gets the trilinear weight
    ``prod(alpha or 1 - alpha)`` times, where enabled,
 

@@ -1,7 +1,8 @@
 """Baked probe volumes and their ``.npz`` file format.
 
-A :class:`ProbeVolume` holds, for every probe of a :class:`~shprobe.grid.ProbeGrid`
-(index order x fastest):
+A :class:`ProbeVolume` holds, for every probe of a :class:`~shprobe.grid.ProbeGrid` or an
+:class:`~shprobe.adaptive.AdaptiveGrid` (index order x fastest, of the lattice or of the
+octree's finest lattice):
 
 * ``coefficients`` ``[probe_count, coeff_count, 3]``: SH projections of incident radiance,
   ``L_lm = integral L(w) Y_lm(w) dw`` (:mod:`shprobe.conventions`; never pre-multiplied
@@ -30,7 +31,10 @@ File format
 -----------
 One ``.npz`` (``numpy.savez_compressed``, no pickles) holding the arrays above under those
 names plus ``metadata``, a 0-d unicode array of JSON: ``format`` ("shprobe.probe_volume"),
-``format_version`` (2; version 1 files, which have no ``visibility_map``, still load), ``conventions``, versions of shprobe and Warp, the grid, ``order``, the
+``format_version`` (3; version 2 files, which hold only uniform grids, and version 1 files, which
+also have no ``visibility_map``, still load), ``conventions``, versions of shprobe and Warp, the grid
+(a :class:`~shprobe.grid.ProbeGrid` or, ``"layout": "octree"``, an :class:`~shprobe.adaptive.AdaptiveGrid`
+with its leaves), ``order``, the
 bake settings and the scene fingerprint. :meth:`ProbeVolume.load` checks all of it and
 raises :class:`~shprobe.errors.VolumeFormatError` naming the file when anything is off.
 """

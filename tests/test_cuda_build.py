@@ -31,6 +31,8 @@ MODULES = {
     "query, per-probe arrays": lambda: kint.probe_irradiance_kernel(2),
     "query, tables, trilinear": lambda: kint.irradiance_kernel(2, False, False, False),
     "query, tables, octahedral visibility": lambda: kint.irradiance_kernel(2, True, True, True, True),
+    "query, tables, adaptive octree": lambda: kint.irradiance_kernel(2, True, True, True, True, True),
+    "interpolate module (octree leaf lookup)": lambda: kint.leaf_index_kernel,
     "shade": lambda: kshade.shade_kernel(2),
     "prefilter": lambda: kshade.prefilter_kernel(2),
     "render": lambda: render.render_kernel(2),
