@@ -568,23 +568,31 @@ def relocate_kernel(
     backface: wp.array(dtype=wp.int32),
     backface_threshold: float,
     clearance: float,
+    frontface_clearance: float,
     max_offset: wp.vec3,
     grid_rotation: wp.mat33,
     offsets: wp.array(dtype=wp.vec3),
     inside: wp.array(dtype=wp.int32),
     backface_fraction: wp.array(dtype=float),
 ):
-    """One thread per active probe: the inside test and DDGI's move through the closest back face.
+    """One thread per active probe: the inside test and DDGI's moves (RTXGI's probe relocation).
 
-    ``offsets`` (world, per brick-local probe) is updated in place when the probe is inside
-    and the move keeps ``|rotation^T offset| <= max_offset`` per axis; ``inside`` and
-    ``backface_fraction`` are written for the probe.
+    Inside (back-face fraction over ``backface_threshold``): through the closest back face, ``clearance``
+    past it. Outside, with a front face closer than ``frontface_clearance`` (0: never): towards the
+    farthest front face (or miss), by what the closest one lacks of the clearance and at most half the
+    way there, unless the farthest lies on the closest one's side. ``offsets`` (world, per brick-local
+    probe) is updated in place when the move keeps ``|rotation^T offset| <= max_offset`` per axis;
+    ``inside`` and ``backface_fraction`` are written for the probe.
     """
     slot = base + wp.tid()
     p = slots[slot]
     backs = int(0)
     closest_back = RAY_FAR
     closest_dir = wp.vec3(0.0)
+    closest_front = RAY_FAR
+    closest_front_dir = wp.vec3(0.0)
+    farthest = float(-1.0)
+    farthest_dir = wp.vec3(0.0)
     start = slot * ray_count
     for j in range(ray_count):
         i = start + j
@@ -593,15 +601,27 @@ def relocate_kernel(
             if distance[i] < closest_back:
                 closest_back = distance[i]
                 closest_dir = directions[i]
+        else:
+            if distance[i] < closest_front:
+                closest_front = distance[i]
+                closest_front_dir = directions[i]
+            if distance[i] > farthest:
+                farthest = distance[i]
+                farthest_dir = directions[i]
     fraction = float(backs) / float(ray_count)
     backface_fraction[p] = fraction
     is_inside = int(0)
+    proposed = offsets[p]
     if fraction > backface_threshold and backs > 0:
         is_inside = 1
         proposed = offsets[p] + closest_dir * (closest_back + clearance)
-        local = wp.transpose(grid_rotation) * proposed
-        if wp.abs(local[0]) <= max_offset[0] and wp.abs(local[1]) <= max_offset[1] and wp.abs(local[2]) <= max_offset[2]:
-            offsets[p] = proposed
+    elif closest_front < frontface_clearance and farthest > 0.0:
+        if wp.dot(closest_front_dir, farthest_dir) <= 0.0:
+            step = wp.min(frontface_clearance - closest_front, 0.5 * farthest)
+            proposed = offsets[p] + farthest_dir * step
+    local = wp.transpose(grid_rotation) * proposed
+    if wp.abs(local[0]) <= max_offset[0] and wp.abs(local[1]) <= max_offset[1] and wp.abs(local[2]) <= max_offset[2]:
+        offsets[p] = proposed
     inside[p] = is_inside
 
 

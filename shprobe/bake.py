@@ -108,6 +108,9 @@ class BakeSettings:
     """Largest relocation per axis, as a fraction of the cell spacing."""
     relocation_clearance: float = 0.05
     """How far past the back face a probe is moved, as a fraction of the smallest spacing."""
+    frontface_clearance: float = 0.0
+    """A probe closer than this to a front face (as a fraction of the smallest spacing) is moved away from
+    it, towards its farthest free direction (RTXGI's relocation); 0: probes outside geometry stay put."""
     visibility_max_distance: float | None = None
     """Distance recorded for misses and clamp of hit distances, metres; None: 1.5 x the cell diagonal."""
     visibility_map_size: int = DEFAULT_VISIBILITY_MAP_SIZE
@@ -143,6 +146,7 @@ class BakeSettings:
             ("backface_threshold", 0.0, 1.0),
             ("max_offset", 0.0, 0.5),
             ("relocation_clearance", 0.0, 0.5),
+            ("frontface_clearance", 0.0, 0.5),
             ("visibility_sharpness", 1.0, 1.0e4),
         ):
             v = float(getattr(self, name))
@@ -498,6 +502,7 @@ class _Baker:
             return offsets, states, fraction
         rays = s.relocation_rays
         clearance = s.relocation_clearance * float(self.grid.spacing.min())
+        front = s.frontface_clearance * float(self.grid.spacing.min())
         max_offset = wp.vec3(*(s.max_offset * self.grid.spacing).astype(np.float32))
         offsets_d = self._arr(offsets, wp.vec3)
         inside_d = wp.zeros(n, dtype=wp.int32, device=self.device)
@@ -519,7 +524,8 @@ class _Baker:
             # the last round only tests: a zero max offset forbids moves
             limit = max_offset if it < s.relocation_iterations else wp.vec3(-1.0, -1.0, -1.0)
             self._launch(kb.relocate_kernel, a,
-                         [slots, rays, dirs, dist, back, float(s.backface_threshold), float(clearance), limit, self.rotation],
+                         [slots, rays, dirs, dist, back, float(s.backface_threshold), float(clearance), float(front),
+                          limit, self.rotation],
                          [offsets_d, inside_d, fraction_d], min_chunk=64)
             inside = inside_d.numpy()[active].astype(bool)
             still_inside[active] = inside
@@ -529,7 +535,7 @@ class _Baker:
                 break
         offsets = offsets_d.numpy()
         moved = np.any(offsets != 0.0, axis=1)
-        states[was_inside & moved] = ProbeState.RELOCATED
+        states[moved] = ProbeState.RELOCATED  # moved out of geometry, or away from a front face
         states[still_inside] = ProbeState.INVALID
         offsets[still_inside] = 0.0  # filled by dilation at its lattice point
         return offsets, states, fraction_d.numpy()

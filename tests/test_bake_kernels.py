@@ -294,7 +294,8 @@ def test_accumulate_matches_numpy_float64(order, rng, device):
 # -- relocation rule -----------------------------------------------------------------------
 
 
-def test_relocate_kernel_matches_numpy_rule(rng):
+@pytest.mark.parametrize("front", [0.0, 0.3])
+def test_relocate_kernel_matches_numpy_rule(rng, front):
     dev = resolve_device("cpu")
     brick, rays = 6, 32
     active = np.array([0, 1, 3, 4, 5], dtype=np.int32)
@@ -311,6 +312,12 @@ def test_relocate_kernel_matches_numpy_rule(rng):
     back[4, :9] = 1          # 28%: inside
     dist = dist.reshape(a, rays)
     dist[2] = 5.0
+    # probe 0 (outside): a front face 2 cm away along +x, its farthest front face 0.3 m away along -x
+    d = d.reshape(a, rays, 3)
+    dist[0, 4:] = np.minimum(dist[0, 4:], 0.25)
+    d[0, 4], dist[0, 4] = [1.0, 0.0, 0.0], 0.02
+    d[0, 5], dist[0, 5] = [-1.0, 0.0, 0.0], 0.3
+    d = d.reshape(-1, 3)
     dist = dist.reshape(-1).astype(np.float32)
     d = d.astype(np.float32)
     start_offsets = rng.normal(size=(brick, 3)).astype(np.float32) * 0.01
@@ -324,7 +331,7 @@ def test_relocate_kernel_matches_numpy_rule(rng):
     wp.launch(kb.relocate_kernel, dim=a,
               inputs=[0, wp.array(active, dtype=wp.int32, device=dev), rays, wp.array(d, dtype=wp.vec3, device=dev),
                       wp.array(dist, dtype=float, device=dev), wp.array(back.reshape(-1), dtype=wp.int32, device=dev),
-                      0.25, clearance, wp.vec3(*max_off), wp.mat33(*rot.reshape(-1))],
+                      0.25, clearance, front, wp.vec3(*max_off), wp.mat33(*rot.reshape(-1))],
               outputs=[offsets, inside, frac], device=dev)
     exp_off = start_offsets.astype(np.float64).copy()
     exp_inside = np.zeros(brick, np.int32)
@@ -333,16 +340,24 @@ def test_relocate_kernel_matches_numpy_rule(rng):
     for slot, p in enumerate(active):
         b = back[slot].astype(bool)
         exp_frac[p] = b.mean()
+        proposed = None
         if b.mean() > 0.25:
             exp_inside[p] = 1
             j = np.nonzero(b)[0][np.argmin(tt[slot][b])]
             proposed = exp_off[p] + dd[slot, j] * (tt[slot, j] + clearance)
-            if np.all(np.abs(rot.T @ proposed) <= max_off):
-                exp_off[p] = proposed
+        elif (~b).any() and tt[slot][~b].min() < front:  # RTXGI: away from a close front face
+            near = np.nonzero(~b)[0][np.argmin(tt[slot][~b])]
+            far = np.nonzero(~b)[0][np.argmax(tt[slot][~b])]
+            if dd[slot, near] @ dd[slot, far] <= 0.0:
+                proposed = exp_off[p] + dd[slot, far] * min(front - tt[slot, near], 0.5 * tt[slot, far])
+        if proposed is not None and np.all(np.abs(rot.T @ proposed) <= max_off):
+            exp_off[p] = proposed
     np.testing.assert_array_equal(inside.numpy(), exp_inside)
     np.testing.assert_allclose(frac.numpy(), exp_frac, atol=1e-7)
     np.testing.assert_allclose(offsets.numpy(), exp_off, atol=1e-6)
     assert list(exp_inside[active]) == [0, 1, 1, 0, 1]
+    if front > 0.0:  # the outside probe near a front face moved 0.15 m (half the way to its farthest face) along -x
+        np.testing.assert_allclose(exp_off[0] - start_offsets[0], [-0.15, 0.0, 0.0], atol=1e-6)
     assert not np.allclose(exp_off[1], start_offsets[1])  # moved
     np.testing.assert_allclose(exp_off[3], start_offsets[3])  # rejected: too far
 
