@@ -44,10 +44,13 @@ def random_visibility_maps(rng, probe_count: int, size: int = 6) -> np.ndarray:
 
 
 def random_volume(rng, *, order: int = 2, rotation=None, resolution=(4, 3, 5), spacing=(0.5, 0.4, 0.6),
-                  origin=(0.1, 0.2, -0.3), invalid_fraction: float = 0.15, maps: bool = False) -> ProbeVolume:
+                  origin=(0.1, 0.2, -0.3), invalid_fraction: float = 0.15, maps: bool = False,
+                  grid=None) -> ProbeVolume:
     """Random coefficients, states, small offsets and plausible distance moments (order-1 SH,
-    and with ``maps`` octahedral visibility maps too)."""
-    grid = ProbeGrid(origin=origin, spacing=spacing, resolution=resolution, rotation=rotation)
+    and with ``maps`` octahedral visibility maps too), on ``grid`` (e.g. an adaptive one) or a
+    uniform grid of the given layout."""
+    if grid is None:
+        grid = ProbeGrid(origin=origin, spacing=spacing, resolution=resolution, rotation=rotation)
     n = grid.probe_count
     k = cv.coeff_count(order)
     coeffs = rng.normal(size=(n, k, 3))

@@ -358,3 +358,65 @@ def test_seams_option_keeps_hanging_probes_own_light(two_rooms, grid):
     assert grid_from_dict(json.loads(json.dumps(loose.to_dict()))) == loose
     values = np.random.default_rng(8).normal(size=(loose.probe_count, 2))
     assert np.array_equal(loose.stitch(values), values)
+
+
+def _rotated_octree(rng):
+    from types import SimpleNamespace
+
+    rot = shprobe.sh.rotation_from_quaternion(rng.normal(size=4))
+    tri = rng.uniform(-1.0, 1.0, size=(12, 3))
+    shape = SimpleNamespace(positions=np.concatenate([tri, [[-1.5, -1.0, -1.2], [1.4, 1.1, 1.3]]]),
+                            indices=np.arange(12).reshape(4, 3), metadata={})
+    return AdaptiveGrid.fit(shape, PlacementOptions(max_spacing=0.8, min_spacing=0.2, probe_budget=400), rotation=rot)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_shade_on_a_rotated_octree_matches_float64(device):
+    from _query_volumes import random_volume
+
+    from shprobe.shade import dfg_table, shade, shade_f64
+
+    rng = np.random.default_rng(10)
+    grid = _rotated_octree(rng)
+    assert grid.is_rotated and grid.leaf_level.max() > grid.leaf_level.min() and grid.hanging.size > 0
+    vol = random_volume(rng, grid=grid, maps=True)
+    n = 2000
+    points = grid.positions()[rng.integers(0, vol.probe_count, n)] + rng.normal(size=(n, 3)) * 0.2
+    normals = rng.normal(size=(n, 3))
+    view = rng.normal(size=(n, 3))
+    view = np.where((np.sum(view * normals, axis=1) < 0)[:, None], -view, view)
+    args = (points, normals, view, rng.uniform(size=(n, 3)), rng.uniform(size=n), rng.uniform(size=n))
+    got = shade(vol, *args, device=device)
+    ref = shade_f64(vol, *args, dfg=dfg_table(device=device))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=2e-4 * np.abs(ref).max())
+    e = irradiance(vol, points, normals, view_dirs=view, device=device)
+    np.testing.assert_allclose(e, irradiance_f64(vol, points, normals, view_dirs=view), rtol=0,
+                               atol=2e-5 * np.abs(e).max())
+
+
+def test_render_draws_an_octree_volume(two_rooms, volume):
+    from shprobe.camera import Camera
+    from shprobe.render import render
+
+    camera = Camera(eye=(6.0, 1.3, 2.0), target=(2.0, 1.2, 2.0), fov_y=60.0, width=48, height=32)
+    images = {mode: render(two_rooms, volume, camera, mode=mode) for mode in ("irradiance", "full", "probes")}
+    for img in images.values():
+        assert img.shape == (32, 48, 3) and np.all(np.isfinite(img)) and np.all(img >= 0.0)
+    assert images["irradiance"].mean() > 0.0
+    # the probe spheres (found by testing every probe: an octree has no lattice to walk) cover some pixels
+    assert np.any(np.abs(images["probes"] - images["irradiance"]).sum(axis=2) > 1e-3)
+
+
+def test_format_version_2_files_of_uniform_grids_still_load(two_rooms, tmp_path):
+    grid = ProbeGrid.fit(two_rooms, resolution=(3, 2, 2))
+    vol = shprobe.bake(two_rooms, grid, rays_per_probe=16, bounces=1)
+    path = vol.save(tmp_path / "u.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["metadata"][()]))
+    assert meta["format_version"] == 3 and "layout" not in meta["grid"]
+    meta["format_version"] = 2
+    arrays["metadata"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / "v2.npz", **arrays)
+    back = shprobe.ProbeVolume.load(tmp_path / "v2.npz")
+    assert back.grid == grid and np.array_equal(back.visibility_map, vol.visibility_map)
