@@ -331,6 +331,7 @@ def test_bake_cli_places_adaptively_by_default(tmp_path, capsys):
     assert main(["bake", "two_rooms", "-o", str(out), "--rays", "16", "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "grid: adaptive:" in text
+    assert "placement: max spacing 2.03 m (from the scene)" in text and "probe budget 192 (from the scene)" in text
     assert isinstance(shprobe.ProbeVolume.load(out).grid, AdaptiveGrid)
     assert main(["bake", "two_rooms", "-o", str(out), "--rays", "16", "--no-progress", "--layout", "walls"]) == 0
     assert isinstance(shprobe.ProbeVolume.load(out).grid, ProbeGrid)

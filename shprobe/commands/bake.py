@@ -129,6 +129,13 @@ def run(args) -> int:
                                                                           "pass --allow-dark"))
     grid = placed_grid(scene, args)
     print(f"grid: {grid.describe()}")
+    placement = getattr(grid, "placement", None)
+    if placement is not None:
+        given = {"max_spacing": args.max_spacing, "min_spacing": args.min_spacing, "probe_budget": args.probe_budget}
+        how = lambda k: "given" if given[k] is not None else "from the scene"  # noqa: E731
+        print(f"placement: max spacing {number_text(placement.max_spacing)} m ({how('max_spacing')}), min spacing "
+              f"{number_text(placement.min_spacing)} m ({how('min_spacing')}), probe budget {placement.probe_budget} "
+              f"({how('probe_budget')})")
     # settings are checked before the progress bar starts, so an error stays one line
     maps = {} if args.visibility_map is None else {"visibility_map_size": args.visibility_map}
     BakeSettings(rays_per_probe=args.rays, rays_per_pass=args.rays_per_pass, bounces=args.bounces,
