@@ -210,17 +210,14 @@ def _fig_convergence(result, out: Path) -> list[str]:
     return ["convergence.png"]
 
 
-def _fig_probes(result, data, out: Path) -> list[str]:
-    from .volume import ProbeState
-
+def _scene_views(scene, draw, *, legend_columns: int = 3):
+    """A figure of two projections of ``scene`` (top (x, z) and front (x, y); its triangles drawn when there
+    are at most 20000, emitters in gold), ``draw(ax, a, b)`` adding the points of axes ``a``, ``b`` to each,
+    and one legend below: ``(fig, axes)``."""
     plt = _pyplot()
-    vol, scene = data.volume, data.scene
-    pos = vol.positions()
     tri = scene.positions.astype(np.float64)[scene.indices]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5.4))
-    colours = {ProbeState.VALID: ("tab:green", "valid"), ProbeState.RELOCATED: ("tab:orange", "relocated"),
-               ProbeState.INVALID: ("tab:red", "invalid (dilated)")}
     emissive = np.any(scene.triangle_emission > 0, axis=1)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.4))
     for ax, (a, b), title in ((axes[0], (0, 2), "top view (x, z)"), (axes[1], (0, 1), "front view (x, y)")):
         if scene.triangle_count <= 20000:
             from matplotlib.collections import PolyCollection
@@ -230,18 +227,34 @@ def _fig_probes(result, data, out: Path) -> list[str]:
             if emissive.any():
                 ax.add_collection(PolyCollection(polys[emissive], facecolors="gold", edgecolors="goldenrod",
                                                  linewidths=0.6, alpha=0.6))
-        for state, (colour, label) in colours.items():
-            m = vol.state == state
-            if m.any():
-                ax.scatter(pos[m, a], pos[m, b], s=10 if m.sum() < 3000 else 2, color=colour,
-                           label=f"{label}: {int(m.sum())}", zorder=3)
+        draw(ax, a, b)
         ax.set_aspect("equal")
         ax.set_xlabel("xyz"[a] + " (m)")
         ax.set_ylabel("xyz"[b] + " (m)")
         ax.set_title(title)
         ax.autoscale_view()
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper center", ncol=3, fontsize=9, bbox_to_anchor=(0.5, 0.02))
+    fig.legend(handles, labels, loc="upper center", ncol=min(legend_columns, max(1, len(labels))), fontsize=9,
+               bbox_to_anchor=(0.5, 0.02))
+    return fig, axes
+
+
+def _fig_probes(result, data, out: Path) -> list[str]:
+    from .volume import ProbeState
+
+    vol = data.volume
+    pos = vol.positions()
+    colours = {ProbeState.VALID: ("tab:green", "valid"), ProbeState.RELOCATED: ("tab:orange", "relocated"),
+               ProbeState.INVALID: ("tab:red", "invalid (dilated)")}
+
+    def draw(ax, a, b):
+        for state, (colour, label) in colours.items():
+            m = vol.state == state
+            if m.any():
+                ax.scatter(pos[m, a], pos[m, b], s=10 if m.sum() < 3000 else 2, color=colour,
+                           label=f"{label}: {int(m.sum())}", zorder=3)
+
+    fig, _ = _scene_views(data.scene, draw)
     states = result.volume["states"]
     fig.suptitle(f"{result.scene}: {vol.grid.describe()}, "
                  f"{states['relocated']} relocated, {states['invalid']} invalid (projections overlap)")
@@ -256,34 +269,23 @@ def _fig_levels(result, data, out: Path) -> list[str]:
     grid = data.volume.grid
     if not isinstance(grid, AdaptiveGrid):
         return []
-    plt = _pyplot()
-    pos, level, scene = data.volume.positions(), grid.probe_level, data.scene
-    tri = scene.positions.astype(np.float64)[scene.indices]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5.4))
-    cmap = plt.get_cmap("viridis", max(2, grid.level_count))
+    pos, level = data.volume.positions(), grid.probe_level
+    cmap = _pyplot().get_cmap("viridis", max(2, grid.level_count))
     spacing = grid.level_spacing.max(axis=1)
-    for ax, (a, b), title in ((axes[0], (0, 2), "top view (x, z)"), (axes[1], (0, 1), "front view (x, y)")):
-        if scene.triangle_count <= 20000:
-            from matplotlib.collections import PolyCollection
+    hang = np.zeros(grid.probe_count, bool)
+    hang[grid.hanging] = True
 
-            ax.add_collection(PolyCollection(tri[:, :, [a, b]], facecolors="none", edgecolors="0.75", linewidths=0.4))
+    def draw(ax, a, b):
         for lv in range(grid.level_count):
             m = level == lv
             if m.any():
                 ax.scatter(pos[m, a], pos[m, b], s=14 if m.sum() < 3000 else 3, color=cmap(lv), zorder=3,
                            label=f"level {lv} ({spacing[lv]:.3g} m): {int(m.sum())}")
-        hang = np.zeros(grid.probe_count, bool)
-        hang[grid.hanging] = True
         if hang.any():
             ax.scatter(pos[hang, a], pos[hang, b], s=30, facecolors="none", edgecolors="tab:red", linewidths=0.6,
                        zorder=4, label=f"stitched: {int(hang.sum())}")
-        ax.set_aspect("equal")
-        ax.set_xlabel("xyz"[a] + " (m)")
-        ax.set_ylabel("xyz"[b] + " (m)")
-        ax.set_title(title)
-        ax.autoscale_view()
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper center", ncol=min(4, len(labels)), fontsize=9, bbox_to_anchor=(0.5, 0.02))
+
+    fig, _ = _scene_views(data.scene, draw, legend_columns=4)
     fig.suptitle(f"{result.scene}: {grid.describe()} (a probe's level: its finest leaf; projections overlap)")
     _save(fig, out / "probe_levels.png")
     return ["probe_levels.png"]

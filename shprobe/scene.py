@@ -137,8 +137,20 @@ def bilinear_repeat(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return top * (1.0 - fy) + bottom * fy
 
 
+class _ImageSize:
+    """``height`` and ``width`` of an ``image`` ``[H, W, 3]`` attribute."""
+
+    @property
+    def height(self) -> int:
+        return int(self.image.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.image.shape[1])
+
+
 @dataclass(eq=False)
-class Texture:
+class Texture(_ImageSize):
     """A base-colour texture: linear RGB texels in [0, 1], row 0 at the top of the image."""
 
     image: np.ndarray = field(repr=False)
@@ -154,13 +166,6 @@ class Texture:
         self.image = np.ascontiguousarray(img)
         self.name = str(self.name)
 
-    @property
-    def height(self) -> int:
-        return int(self.image.shape[0])
-
-    @property
-    def width(self) -> int:
-        return int(self.image.shape[1])
 
     @functools.cached_property
     def mean(self) -> np.ndarray:
@@ -249,7 +254,7 @@ def _filter_121(lum: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class EnvironmentLight:
+class EnvironmentLight(_ImageSize):
     """A lat-long environment map of radiance ``image * intensity`` turned by ``rotation`` about +y."""
 
     image: np.ndarray
@@ -280,13 +285,6 @@ class EnvironmentLight:
             raise InvalidArgumentError("rotation", f"must be finite, got {self.rotation}")
         self._build_tables()
 
-    @property
-    def height(self) -> int:
-        return int(self.image.shape[0])
-
-    @property
-    def width(self) -> int:
-        return int(self.image.shape[1])
 
     def _build_tables(self) -> None:
         h, w = self.height, self.width
