@@ -263,9 +263,10 @@ def leaf_at(vol: VolumeData, pb: wp.vec3) -> int:
     """The octree leaf covering grid-frame point ``pb`` (outside the box: the nearest border leaf)."""
     g = wp.cw_mul(pb, vol.inv_spacing)
     res = vol.lookup_res
-    cx = wp.clamp(int(wp.floor(g[0])), 0, res[0] - 1)
-    cy = wp.clamp(int(wp.floor(g[1])), 0, res[1] - 1)
-    cz = wp.clamp(int(wp.floor(g[2])), 0, res[2] - 1)
+    # clamped as floats first: a far point's cell index would overflow int32
+    cx = int(wp.floor(wp.clamp(g[0], 0.0, float(res[0] - 1))))
+    cy = int(wp.floor(wp.clamp(g[1], 0.0, float(res[1] - 1))))
+    cz = int(wp.floor(wp.clamp(g[2], 0.0, float(res[2] - 1))))
     return vol.leaf_of_cell[cx + res[0] * (cy + res[1] * cz)]
 
 

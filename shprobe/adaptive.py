@@ -16,8 +16,8 @@ Layout
   levels are subdivisions of one **finest lattice** of ``lattice`` cells of ``spacing``
   metres: a level-``l`` cell spans ``level_scale[l]`` finest cells per axis.
 * **Leaves.** A cell is split into its children while geometry lies in it or within one
-  finest cell of it, coarsest levels first and, within a level, the cells holding the most
-  surface area first, until the next split would pass the probe budget. The tree is kept
+  finest cell of it, the largest :func:`split_priority` (surface area times size) first, until
+  the next splits would pass the probe budget. The tree is kept
   **2:1 balanced**: leaves that touch (faces, edges or corners) differ by at most one level.
 * **Probes** sit at the leaves' corners; a corner shared by several leaves is one probe.
   Probe order: by finest-lattice coordinates, x fastest.
@@ -188,7 +188,8 @@ def _level_scales(root_spacing: np.ndarray, min_spacing: float) -> np.ndarray:
 def _surface_area_grid(scene, rotation: np.ndarray, lo: np.ndarray, spacing: np.ndarray,
                        lattice: np.ndarray) -> np.ndarray:
     """Surface area (m^2) per finest cell ``[nz, ny, nx]``, from samples on a barycentric lattice of each
-    triangle no coarser than half a finest cell (so every cell a triangle crosses receives some)."""
+    triangle no coarser than half a finest cell (so every cell a triangle crosses receives some), up to
+    4096 steps an edge and :data:`MAX_SURFACE_SAMPLES` in all, past which the lattices coarsen."""
     area = np.zeros(tuple(int(v) for v in lattice[::-1]), dtype=np.float64)
     positions = np.asarray(getattr(scene, "positions", np.zeros((0, 3))), dtype=np.float64)
     indices = np.asarray(getattr(scene, "indices", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
@@ -199,7 +200,7 @@ def _surface_area_grid(scene, rotation: np.ndarray, lo: np.ndarray, spacing: np.
     tri_area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
     longest = np.max(np.linalg.norm(np.stack([e1, e2, tri[:, 2] - tri[:, 1]], axis=1), axis=2), axis=1)
     step = 0.5 * float(spacing.min())
-    k = np.clip(np.ceil(longest / step), 1, 256).astype(np.int64)
+    k = np.clip(np.ceil(longest / step), 1, 1 << 12).astype(np.int64)
     while int(((k + 1) * (k + 2) // 2).sum()) > MAX_SURFACE_SAMPLES and k.max() > 1:
         k = np.maximum(1, k // 2)  # coarser sampling on huge scenes: big cells still see their triangles
     for kv in np.unique(k):
@@ -242,6 +243,7 @@ class _Octree:
         self.lattice = root_resolution * scales[0]
         self.leaf_of = np.full(tuple(int(v) for v in self.lattice[::-1]), -1, dtype=np.int64)
         self.corners = np.zeros(tuple(int(v) + 1 for v in self.lattice[::-1]), dtype=bool)
+        self.count = 0
         self.level: list[int] = []
         self.origin: list[np.ndarray] = []
         self.alive: list[bool] = []
@@ -252,7 +254,7 @@ class _Octree:
 
     @property
     def probe_count(self) -> int:
-        return int(self.corners.sum())
+        return self.count
 
     def _box(self, leaf: int) -> tuple[np.ndarray, np.ndarray]:
         lo = self.origin[leaf]
@@ -267,7 +269,9 @@ class _Octree:
         self.leaf_of[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]] = leaf
         for off in CORNER_OFFSETS:
             x, y, z = np.where(off == 1, hi, lo)
-            self.corners[z, y, x] = True
+            if not self.corners[z, y, x]:
+                self.corners[z, y, x] = True
+                self.count += 1
 
     def neighbours(self, leaf: int) -> np.ndarray:
         """Leaves touching ``leaf`` (faces, edges or corners), in index order."""
@@ -428,6 +432,11 @@ class AdaptiveGrid:
             raise InvalidArgumentError("grid", "adaptive grid with invalid levels or lattice")
         if np.any(self.lattice % self.level_scale[0]):
             raise InvalidArgumentError("grid", "adaptive grid lattice is not a whole number of root cells")
+        if L > 1 and np.any(self.level_scale[:-1] % self.level_scale[1:]):
+            raise InvalidArgumentError("grid", "adaptive grid levels do not nest (each must divide the one above)")
+        if int(np.prod(self.lattice)) > MAX_LOOKUP_CELLS:
+            raise InvalidArgumentError("grid", f"adaptive grid lattice of {self.lattice.tolist()} cells exceeds "
+                                               f"{MAX_LOOKUP_CELLS} cells")
         if self.leaf_level.shape[0] != self.leaf_origin.shape[0] or self.leaf_level.shape[0] == 0:
             raise InvalidArgumentError("grid", "adaptive grid needs one level and one origin per leaf")
         if np.any((self.leaf_level < 0) | (self.leaf_level >= L)):
@@ -454,8 +463,25 @@ class AdaptiveGrid:
             leaf_of[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]] = leaf
         if np.any(leaf_of < 0):
             raise InvalidArgumentError("grid", "adaptive grid leaves overlap")
+        self._check_balance(self.leaf_level[leaf_of])
         self.leaf_of_cell = leaf_of.reshape(-1)
         self._hanging()
+
+    @staticmethod
+    def _check_balance(level: np.ndarray) -> None:
+        """Refuse leaves that touch (faces, edges, corners) two or more levels apart; ``level [nz, ny, nx]``
+        is the level of each finest cell's leaf."""
+        nz, ny, nx = level.shape
+        for dz in (0, 1):
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    if (dz, dy, dx) <= (0, 0, 0):
+                        continue  # each unordered neighbour pair once
+                    a = level[0:nz - dz, max(0, -dy):ny - max(0, dy), max(0, -dx):nx - max(0, dx)]
+                    b = level[dz:nz, max(0, dy):ny - max(0, -dy), max(0, dx):nx - max(0, -dx)]
+                    if a.size and np.any(np.abs(a - b) > 1):
+                        raise InvalidArgumentError("grid", "adaptive grid is not 2:1 balanced (touching leaves "
+                                                           "two levels apart)")
 
     def _key(self, coords: np.ndarray) -> np.ndarray:
         nx, ny = int(self.lattice[0]) + 1, int(self.lattice[1]) + 1

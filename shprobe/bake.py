@@ -822,7 +822,8 @@ def bake(
         "format": CHECKPOINT_FORMAT,
         "format_version": CHECKPOINT_VERSION,
         "settings": s.to_dict(),
-        "grid": grid.to_dict(),
+        # stitching comes after tracing: a resume may switch it (AdaptiveGrid.seamless)
+        "grid": {k: v for k, v in grid.to_dict().items() if k != "seamless"},
         "scene_fingerprint": fingerprint,
     }
     if resume and checkpoint is None:

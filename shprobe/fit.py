@@ -733,15 +733,28 @@ def _hanging_sources(grid: AdaptiveGrid) -> tuple[np.ndarray, np.ndarray]:
 
 def expand_hanging(volume: ProbeVolume, idx: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, ...]:
     """Rows' corners ``idx``/``weights`` ``[R, 8]`` with every hanging probe of an adaptive volume replaced by
-    the probes it is stitched from: ``(idx [R, C], weights [R, C], real [R, C] bool)`` (``real``: not padding).
-    A uniform volume's rows come back as they are."""
+    the probes it is stitched from, each probe once a row (its pieces summed, in ascending probe order):
+    ``(idx [R, C], weights [R, C], real [R, C] bool)`` (``real``: not padding). A uniform volume's rows come
+    back as they are."""
     grid = volume.grid
     if not isinstance(grid, AdaptiveGrid) or grid.hanging.size == 0:
         return idx, weights, np.ones(idx.shape, bool)
     probe, weight = _hanging_sources(grid)
     n = idx.shape[0]
-    return (probe[idx].reshape(n, -1), (weights[:, :, None] * weight[idx]).reshape(n, -1),
-            (weight[idx] != 0.0).reshape(n, -1))
+    p = probe[idx].reshape(n, -1)
+    w = (weights[:, :, None] * weight[idx]).reshape(n, -1)
+    piece = (weight[idx] != 0.0).reshape(n, -1)
+    rows = np.repeat(np.arange(n, dtype=np.int64), p.shape[1])[piece.reshape(-1)]
+    key, inverse = np.unique(rows * grid.probe_count + p.reshape(-1)[piece.reshape(-1)], return_inverse=True)
+    merged = np.bincount(inverse, weights=w.reshape(-1)[piece.reshape(-1)], minlength=key.size)
+    row_of, probe_of = np.divmod(key, grid.probe_count)
+    counts = np.bincount(row_of, minlength=n)
+    col = np.arange(key.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    width = int(counts.max(initial=1))
+    out_i, out_w = np.zeros((n, width), np.int64), np.zeros((n, width), np.float64)
+    real = np.zeros((n, width), bool)
+    out_i[row_of, col], out_w[row_of, col], real[row_of, col] = probe_of, merged, True
+    return out_i, out_w, real
 
 
 def _neighbour_csr(pairs: np.ndarray, unknown_count: int) -> tuple[np.ndarray, np.ndarray]:

@@ -318,6 +318,11 @@ def test_fit_keeps_hanging_probes_stitched(two_rooms, volume):
     w = rng.random((500, 8))
     x_idx, x_w, real = expand_hanging(volume, idx, w)
     assert not np.isin(x_idx[real], grid.hanging).any()
+    # each probe once a row, ascending: a probe's pieces are summed before min_corner_weight applies to it
+    for r in range(0, 500, 25):
+        row = x_idx[r][real[r]]
+        assert np.all(np.diff(row) > 0)
+    assert np.all(x_w[~real] == 0.0)
     c = volume.coefficients.astype(np.float64)
     direct = np.einsum("rc,rckm->rkm", w, c[idx])
     expanded = np.einsum("rc,rckm->rkm", x_w, c[x_idx])
@@ -421,3 +426,32 @@ def test_format_version_2_files_of_uniform_grids_still_load(two_rooms, tmp_path)
     np.savez(tmp_path / "v2.npz", **arrays)
     back = shprobe.ProbeVolume.load(tmp_path / "v2.npz")
     assert back.grid == grid and np.array_equal(back.visibility_map, vol.visibility_map)
+
+
+def test_far_points_take_the_border_leaf(volume):
+    """Points far outside the box (cell indices past int32) clamp to the nearest border leaf, as float64 does."""
+    grid = volume.grid
+    centre = grid.origin + 0.5 * (grid.lattice * grid.lattice_spacing) @ grid.rotation.T
+    # the finite coordinates kept off cell boundaries (float32 cannot hold the far ones' neighbours exactly)
+    points = centre + np.array([[1e9, 0.31, -0.23], [-1e9, 3.13, 0.17], [0.29, 1e12, -1e10], [2e8, -2e8, 2e8]])
+    dv = upload(volume, "cpu")
+    out = wp.empty(points.shape[0], dtype=wp.int32, device=dv.device)
+    wp.launch(kint.leaf_index_kernel, dim=points.shape[0],
+              inputs=[0, dv.data(), wp.array(points.astype(np.float32), dtype=wp.vec3, device=dv.device)],
+              outputs=[out], device=dv.device)
+    assert np.array_equal(out.numpy(), grid.locate(grid.to_local(points))[0])
+
+
+def test_stored_grids_that_break_the_layout_are_refused():
+    # two root cells: one a level-0 leaf, the other split straight to level 2 beside it
+    leaves = [[0, 0, 0, 0]] + [[2, 4 + i, j, k] for i in range(4) for j in range(4) for k in range(4)]
+    unbalanced = dict(lattice=[8, 4, 4], level_scale=[[4, 4, 4], [2, 2, 2], [1, 1, 1]], origin=[0, 0, 0],
+                      lattice_spacing=[1, 1, 1], leaves=np.array(leaves).reshape(-1).tolist())
+    with pytest.raises(InvalidArgumentError, match="2:1"):
+        AdaptiveGrid.from_dict(unbalanced)
+    with pytest.raises(InvalidArgumentError, match="nest"):
+        AdaptiveGrid.from_dict(dict(unbalanced, level_scale=[[3, 3, 3], [2, 2, 2], [1, 1, 1]], lattice=[6, 3, 3],
+                                    leaves=[0, 0, 0, 0]))
+    with pytest.raises(InvalidArgumentError, match="exceeds"):
+        AdaptiveGrid.from_dict(dict(unbalanced, level_scale=[[100000] * 3, [1, 1, 1]], lattice=[100000] * 3,
+                                    leaves=[0, 0, 0, 0]))
