@@ -45,13 +45,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .errors import InvalidArgumentError
-from .grid import WALL_INSET, ProbeGrid, _rotation, _vec3
+from .grid import DEFAULT_PROBES_LONGEST_AXIS, WALL_INSET, ProbeGrid, _rotation, _vec3
 
 __all__ = ["AdaptiveGrid", "PlacementOptions", "resolve_placement", "UNIFORM_DEFAULT_PROBES_LONGEST_AXIS",
            "MAX_LEVELS", "grid_from_dict"]
 
 #: Probes along the longest axis of the uniform default grid (``shprobe bake --layout walls`` without a spacing).
-UNIFORM_DEFAULT_PROBES_LONGEST_AXIS = 8
+UNIFORM_DEFAULT_PROBES_LONGEST_AXIS = DEFAULT_PROBES_LONGEST_AXIS
 #: Most levels of an adaptive grid (the finest spacing is then at least ``max_spacing / 2**(MAX_LEVELS - 1)``).
 MAX_LEVELS = 6
 #: Most cells of the finest lattice (the indirection grid holds one int32 each).

@@ -22,10 +22,13 @@ import numpy as np
 
 from .errors import InvalidArgumentError
 
-__all__ = ["ProbeGrid", "ProbeLayout", "WALL_INSET"]
+__all__ = ["ProbeGrid", "ProbeLayout", "WALL_INSET", "DEFAULT_PROBES_LONGEST_AXIS"]
 
 #: Inset of the outer probes of :attr:`ProbeLayout.WALLS`, as a fraction of the spacing.
 WALL_INSET = 0.15
+#: Probes along the longest axis when :meth:`ProbeGrid.fit` is given neither spacing nor resolution
+#: (the uniform default grid; ``shprobe bake --layout walls`` without a spacing).
+DEFAULT_PROBES_LONGEST_AXIS = 8
 
 
 class ProbeLayout(str, enum.Enum):
@@ -117,8 +120,9 @@ class ProbeGrid:
 
         The box is ``[lo - margin, hi + margin]`` (in the grid's frame when ``rotation`` is
         given: the bounds of the scene's vertices turned into it); a negative ``margin``
-        shrinks it. Give exactly one of ``spacing`` (metres, scalar or ``[3]``) or
-        ``resolution`` (``(nx, ny, nz)``). ``layout`` (a :class:`ProbeLayout`):
+        shrinks it. Give at most one of ``spacing`` (metres, scalar or ``[3]``) or
+        ``resolution`` (``(nx, ny, nz)``); with neither, the spacing is the box's longest extent over
+        :data:`DEFAULT_PROBES_LONGEST_AXIS`. ``layout`` (a :class:`ProbeLayout`):
 
         * ``CENTRES``: ``ceil(extent / spacing)`` cells per axis (or ``resolution``, spacing
           ``extent / n``), a probe at each cell's centre, the lattice centred in the box;
@@ -134,8 +138,8 @@ class ProbeGrid:
         except ValueError:
             raise InvalidArgumentError(
                 "layout", f"must be one of {', '.join(m.value for m in ProbeLayout)}, got {layout!r}") from None
-        if (spacing is None) == (resolution is None):
-            raise InvalidArgumentError("spacing", "give exactly one of spacing= or resolution=")
+        if spacing is not None and resolution is not None:
+            raise InvalidArgumentError("spacing", "give one of spacing= or resolution=, not both")
         rot = _rotation(rotation)
         if isinstance(scene_or_bounds, (tuple, list)) and len(scene_or_bounds) == 2:
             lo = _vec3("bounds", scene_or_bounds[0])
@@ -151,6 +155,8 @@ class ProbeGrid:
         extent = hi - lo
         if np.any(extent <= 0.0):
             raise InvalidArgumentError("margin", f"leaves an empty box (extent {extent.tolist()})")
+        if spacing is None and resolution is None:
+            spacing = float(np.max(extent)) / DEFAULT_PROBES_LONGEST_AXIS
         if spacing is not None:
             s = _vec3("spacing", spacing, positive=True)
             res = np.maximum(1, np.ceil(extent / s - 1e-9)).astype(int)

@@ -964,8 +964,12 @@ def load_manifest(path: str | os.PathLike) -> Scene:
                 raise ek.error("procedural", "must be true when given")
             from .envmap import procedural_sky
 
-            image = procedural_sky()
-            env_name = "procedural sky"
+            if top.table_of("sun") is not None:  # the [sun] is the sun: the sky's own disc would light twice
+                image = procedural_sky(sun_irradiance=(0.0, 0.0, 0.0))
+                env_name = "procedural sky (its sun disc replaced by [sun])"
+            else:
+                image = procedural_sky()
+                env_name = "procedural sky"
         ek.done()
         environment = EnvironmentLight(image, intensity=intensity, rotation=rotation, name=env_name)
 

@@ -100,10 +100,8 @@ def test_bad_arguments(kwargs, name):
     assert e.value.argument == name
 
 
-def test_fit_needs_exactly_one_of_spacing_resolution():
+def test_fit_takes_at_most_one_of_spacing_resolution():
     bounds = (np.zeros(3), np.ones(3))
-    with pytest.raises(InvalidArgumentError):
-        ProbeGrid.fit(bounds)
     with pytest.raises(InvalidArgumentError):
         ProbeGrid.fit(bounds, spacing=0.1, resolution=(2, 2, 2))
     with pytest.raises(InvalidArgumentError) as e:
@@ -152,3 +150,14 @@ def test_fit_walls_layout_insets_the_outer_probes():
     np.testing.assert_allclose(local.max(axis=0), lhi - linset, atol=1e-12)
     with pytest.raises(InvalidArgumentError, match="layout"):
         ProbeGrid.fit((lo, hi), spacing=0.5, layout="corners")
+
+
+def test_fit_without_spacing_is_the_uniform_default():
+    """Neither spacing nor resolution: 1/8 of the longest extent, as ``shprobe bake --layout walls`` uses."""
+    from shprobe.grid import DEFAULT_PROBES_LONGEST_AXIS
+
+    bounds = ((0.0, 0.0, 0.0), (16.0, 4.0, 8.0))
+    assert ProbeGrid.fit(bounds) == ProbeGrid.fit(bounds, spacing=16.0 / DEFAULT_PROBES_LONGEST_AXIS)
+    assert ProbeGrid.fit(bounds).resolution == (8, 2, 4)
+    with pytest.raises(InvalidArgumentError, match="not both"):
+        ProbeGrid.fit(bounds, spacing=1.0, resolution=(2, 2, 2))

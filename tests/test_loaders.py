@@ -536,3 +536,21 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys):
     assert main(["scene", "info", str(tmp_path / "m.glb")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "m.glb" in err and "not a GLB" in err and "Traceback" not in err
+
+
+def test_procedural_sky_with_a_sun_section_has_one_sun(tmp_path):
+    """A [sun] beside the procedural sky is the scene's sun: the sky's own disc is left out, not added to it."""
+    from shprobe.envmap import procedural_sky
+    from shprobe.loaders import load_scene
+
+    (tmp_path / "quad.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nf 1 3 2\nf 1 4 3\n")
+    both = tmp_path / "both.toml"
+    both.write_text('[[mesh]]\npath = "quad.obj"\n[environment]\nprocedural = true\n'
+                    '[sun]\ndirection = [0.3, 1.0, 0.2]\nirradiance = [5, 5, 5]\n')
+    sky_only = tmp_path / "sky.toml"
+    sky_only.write_text('[[mesh]]\npath = "quad.obj"\n[environment]\nprocedural = true\n')
+    with_sun, alone = load_scene(both), load_scene(sky_only)
+    assert with_sun.sun is not None and alone.sun is None
+    np.testing.assert_array_equal(with_sun.environment.image, procedural_sky(sun_irradiance=(0.0, 0.0, 0.0)))
+    np.testing.assert_array_equal(alone.environment.image, procedural_sky())
+    assert alone.environment.image.max() > 10.0 * with_sun.environment.image.max()  # the disc is that bright

@@ -14,12 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from shprobe.adaptive import UNIFORM_DEFAULT_PROBES_LONGEST_AXIS
 from shprobe.commands._progress import number_text
 from shprobe.grid import ProbeLayout
 
-#: Probes along the longest axis of the scene for ``--layout walls|centres`` without --spacing or --resolution.
-DEFAULT_PROBES_LONGEST_AXIS = UNIFORM_DEFAULT_PROBES_LONGEST_AXIS
 #: ``--layout`` choices: the adaptive octree (the default without --spacing/--resolution) or a uniform grid.
 LAYOUTS = ["adaptive"] + [m.value for m in ProbeLayout]
 
@@ -105,11 +102,7 @@ def placed_grid(scene, args):
         return ProbeGrid.fit(scene, spacing=args.spacing, margin=args.margin, layout=layout)
     if args.resolution is not None:
         return ProbeGrid.fit(scene, resolution=tuple(args.resolution), margin=args.margin, layout=layout)
-    lo, hi = scene.bounds
-    longest = float(np.max(hi - lo + 2.0 * args.margin))
-    if not longest > 0.0:
-        raise InvalidArgumentError("margin", "leaves an empty box")
-    return ProbeGrid.fit(scene, spacing=longest / DEFAULT_PROBES_LONGEST_AXIS, margin=args.margin, layout=layout)
+    return ProbeGrid.fit(scene, margin=args.margin, layout=layout)  # the longest extent / 8
 
 
 def run(args) -> int:
