@@ -185,13 +185,27 @@ def run_from_args(args) -> int:
     m = doc["machine"]
     print(f"\n{m['cpu_model']} ({m['cpu_cores']} cores), GPU {m['gpu'] or 'none'}, warp-lang {m['warp_lang']}, "
           f"embreex {m['embreex']}{', quick sizes' if args.quick else ''}")
-    print(format_table(doc["results"]))
+    print(format_table(_shown(args, doc["results"])))
+    if args.quick:
+        print(QUICK_NOTE)
     _write(args, doc)
     return 1 if doc["errors"] else 0
 
 
+#: Printed under the table of a ``--quick`` run, whose ratio column is left empty.
+QUICK_NOTE = ("note: --quick sizes only check that the benchmarks run; their timings are launch overhead and "
+              "timer noise, so no ratio is shown (run without --quick for figures to compare)")
+
+
+def _shown(args, records: list[dict]) -> list[dict]:
+    """The records as the table and ``--markdown`` show them: at quick sizes without their ratios."""
+    if not args.quick:
+        return records
+    return [{k: v for k, v in r.items() if not k.startswith("ratio_")} for r in records]
+
+
 def _write(args, doc: dict) -> None:
-    """``--json`` and ``--markdown``, each replaced atomically (also with a partial document)."""
+    """``--json`` (every field) and ``--markdown``, each replaced atomically (also with a partial document)."""
     from shprobe._io import atomic_path
 
     if args.json:
@@ -199,7 +213,7 @@ def _write(args, doc: dict) -> None:
             tmp.write_text(json.dumps(doc, indent=2) + "\n")
     if getattr(args, "markdown", None):
         with atomic_path(args.markdown) as tmp:
-            tmp.write_text(format_markdown(doc["results"]) + "\n")
+            tmp.write_text(format_markdown(_shown(args, doc["results"])) + "\n")
 
 
 def main(argv=None, prog: str = "python -m benchmarks") -> int:

@@ -12,7 +12,6 @@ leaves the ratio column empty and says why; ``--json`` keeps every field.
 from __future__ import annotations
 
 import importlib
-import json
 import sys
 from pathlib import Path
 
@@ -50,47 +49,5 @@ def register(subparsers) -> None:
     p.set_defaults(func=_run)
 
 
-#: Printed under the table of a ``--quick`` run.
-QUICK_NOTE = ("note: --quick sizes only check that the benchmarks run; their timings are launch overhead and "
-              "timer noise, so no ratio is shown (run without --quick for figures to compare)")
-
-
-def _without_ratios(records: list[dict]) -> list[dict]:
-    return [{k: v for k, v in r.items() if not k.startswith("ratio_")} for r in records]
-
-
-def _write(suite, args, doc: dict) -> None:
-    """``--json`` (every field) and ``--markdown`` (without ratios at quick sizes), each atomically."""
-    from .._io import atomic_path
-
-    if args.json:
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    if getattr(args, "markdown", None):
-        records = _without_ratios(doc["results"]) if args.quick else doc["results"]
-        with atomic_path(args.markdown) as tmp:
-            tmp.write_text(suite.format_markdown(records) + "\n")
-
-
 def _run(args) -> int:
-    suite = _suite()
-    if not args.quick:
-        return suite.run_from_args(args)
-    # the suite's own runner, with the table of a quick run printed without ratios
-    if args.repeats is not None and args.repeats < 1:
-        from ..errors import InvalidArgumentError
-
-        raise InvalidArgumentError("repeats", f"must be at least 1, got {args.repeats}")
-    if args.device != "cpu":
-        from .._arrays import resolve_device
-
-        resolve_device(args.device)  # no such device: one clear error before any benchmark runs
-    doc = suite.run(quick=True, device=args.device, only=args.only, repeats=args.repeats,
-                    on_progress=lambda partial: _write(suite, args, partial))
-    m = doc["machine"]
-    print(f"\n{m['cpu_model']} ({m['cpu_cores']} cores), GPU {m['gpu'] or 'none'}, warp-lang {m['warp_lang']}, "
-          f"embreex {m['embreex']}, quick sizes")
-    print(suite.format_table(_without_ratios(doc["results"])))
-    print(QUICK_NOTE)
-    _write(suite, args, doc)
-    return 1 if doc["errors"] else 0
+    return _suite().run_from_args(args)
