@@ -253,6 +253,7 @@ def run_volume_render(args) -> int:
         raise InvalidArgumentError("--tonemap", f"must be one of {', '.join(TONEMAPS)}, got {tonemap!r}")
     volume = ProbeVolume.load(args.volume)
     scene = resolve(args.scene)
+    scene.require_light(args.scene, allow_dark=getattr(args, "allow_dark", False))
     check_volume_scene(volume, scene, args.volume, args.scene)
     camera, default = camera_from_args(args, scene)
     mode = args.mode or RenderMode.FULL.value

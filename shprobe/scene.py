@@ -68,7 +68,7 @@ import numpy as np
 
 from . import conventions as cv
 from ._arrays import check_array
-from .errors import InvalidArgumentError
+from .errors import InvalidArgumentError, SceneError
 
 __all__ = ["Texture", "Material", "EnvironmentLight", "Sun", "EmissiveTriangles", "Scene", "orthonormal_frame"]
 
@@ -682,10 +682,17 @@ class Scene:
         hi = np.array([p[:, k].max() for k in range(3)], dtype=np.float64)
         return lo, hi
 
+    def require_light(self, source, *, allow_dark: bool = False) -> None:
+        """Raise :class:`SceneError` (naming ``source``) when the scene :attr:`is_dark`, unless ``allow_dark``
+        (the command line's ``--allow-dark``)."""
+        if self.is_dark and not allow_dark:
+            raise SceneError(source, self.dark_scene_message().replace("(docs/guide.md)",
+                                                                       "(docs/guide.md), or pass --allow-dark"))
+
     def dark_scene_message(self) -> str:
         """What to say of a scene that :attr:`is_dark`: it bakes to zeros, and how to light it."""
-        return (f"scene {self.name or '(unnamed)'} has no light (no emissive material, environment or sun): its "
-                "volume would be all zero; light it in a TOML manifest with an [environment] or [sun] section or a "
+        return (f"scene {self.name or '(unnamed)'} has no light (no emissive material, environment or sun): it "
+                "bakes to an all-zero volume and renders black; light it in a TOML manifest with an [environment] or [sun] section or a "
                 "material with emission (docs/guide.md)")
 
     @property

@@ -647,6 +647,13 @@ def test_a_scene_without_light_is_refused_or_warned(tmp_path, capsys):
     scene = load_scene(mesh)
     with pytest.warns(DarkSceneWarning, match="has no light"):
         bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2)), rays_per_probe=16)
+    # render refuses it too, from a volume and with the reference, unless --allow-dark
+    for how in ([str(out), "--mode", "irradiance"], ["--reference", "--spp", "1"]):
+        argv = ["render", str(mesh), *how, "--size", "8", "8", "-o", str(tmp_path / "i.exr")]
+        assert main(argv) == 2
+        assert "has no light" in capsys.readouterr().err
+        assert main(argv + ["--allow-dark"]) == 0
+        capsys.readouterr()
 
 
 def test_resumed_cli_bake_reports_this_runs_rate(tmp_path, capsys):

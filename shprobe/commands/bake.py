@@ -108,7 +108,7 @@ def placed_grid(scene, args):
 def run(args) -> int:
     from shprobe._arrays import cpu_thread_count, resolve_device
     from shprobe.bake import BakeSettings, DarkSceneWarning, bake
-    from shprobe.errors import InvalidArgumentError, SceneError
+    from shprobe.errors import InvalidArgumentError
     from shprobe.scenes import resolve
 
     device = resolve_device(args.device)  # a missing device fails before anything starts
@@ -117,9 +117,7 @@ def run(args) -> int:
         scene = resolve(args.scene)
     for w in caught:
         print(f"warning: {w.message}")
-    if scene.is_dark and not args.allow_dark:
-        raise SceneError(args.scene, scene.dark_scene_message().replace("(docs/guide.md)", "(docs/guide.md), or "
-                                                                          "pass --allow-dark"))
+    scene.require_light(args.scene, allow_dark=args.allow_dark)
     grid = placed_grid(scene, args)
     print(f"grid: {grid.describe()}")
     placement = getattr(grid, "placement", None)

@@ -38,6 +38,8 @@ def register(subparsers) -> None:
     parser.add_argument("--png", metavar="IMAGE.png", help="also write a tone-mapped PNG preview")
     parser.add_argument("--exposure", type=float, default=0.0, help="PNG exposure, stops (default 0)")
     parser.add_argument("--stderr", metavar="STDERR.exr", help="also write the per-pixel standard error as an EXR")
+    parser.add_argument("--allow-dark", action="store_true",
+                        help="render a scene with no light (no emitter, environment or sun) instead of refusing it")
     add_transport_options(parser, spp_required=False)
     parser.set_defaults(func=_run)
 
@@ -63,6 +65,7 @@ def _run(args) -> int:
         except ImportError:
             raise InvalidArgumentError("--png", "PNG output needs Pillow, which is not installed") from None
     scene = resolve(args.scene)
+    scene.require_light(args.scene, allow_dark=args.allow_dark)
     camera, default = camera_from_args(args, scene)
     est = reference.render(scene, camera, **transport_kwargs(args))
     image = est.mean.astype(np.float32)
