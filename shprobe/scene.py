@@ -782,6 +782,8 @@ class Scene:
             f"triangles: {self.triangle_count}",
             f"vertices: {self.vertex_count}",
             f"bounds: min {np.round(lo, 4).tolist()} max {np.round(hi, 4).tolist()} (m)",
+            f"lights: {self.light_sources()}" + (" (dark: bake and render refuse it without --allow-dark)"
+                                                 if self.is_dark else ""),
             f"materials: {len(self.materials)}",
         ]
         counts = np.bincount(self.material_ids, minlength=len(self.materials))
