@@ -512,7 +512,7 @@ def _load_obj(p: Path, default: Material) -> list[MeshPart]:
 
     parts = _trimesh_scene_parts(p, loaded, material_of)
     for note, names in unused.items():
-        _warn(p, f"material{'s' if len(names) > 1 else ''} {', '.join(map(repr, names))}: {note}")
+        _warn(p, f"{_material_list(names)}: {note}")
     return parts
 
 
@@ -534,6 +534,15 @@ def _mtl_material(p: Path, mat, name: str, map_kd: str | None, default: Material
         base_color=tuple(np.clip(kd, 0.0, 1.0)), emission=tuple(ke), roughness=default.roughness,
         metallic=default.metallic, name=name, texture=texture,
     )
+
+
+def _material_list(names: list[str], shown: int = 3) -> str:
+    """``material 'a'``, ``materials 'a', 'b'`` or ``84 materials ('a', 'b', 'c' and 81 more)``: a warning stays a line."""
+    if len(names) == 1:
+        return f"material {names[0]!r}"
+    if len(names) <= shown:
+        return f"materials {', '.join(map(repr, names))}"
+    return f"{len(names)} materials ({', '.join(map(repr, names[:shown]))} and {len(names) - shown} more)"
 
 
 def _mtl_unused(kw: dict) -> list[str]:

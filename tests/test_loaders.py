@@ -554,3 +554,20 @@ def test_procedural_sky_with_a_sun_section_has_one_sun(tmp_path):
     np.testing.assert_array_equal(with_sun.environment.image, procedural_sky(sun_irradiance=(0.0, 0.0, 0.0)))
     np.testing.assert_array_equal(alone.environment.image, procedural_sky())
     assert alone.environment.image.max() > 10.0 * with_sun.environment.image.max()  # the disc is that bright
+
+
+def test_a_warning_names_at_most_three_materials(tmp_path):
+    """Many materials with an unused term make one short warning, not a list of them all."""
+    lines = ["v 0 0 0", "v 1 0 0", "v 0 1 0"]
+    mtl = []
+    for k in range(6):
+        mtl += [f"newmtl m{k}", "Kd 0.5 0.5 0.5", "Ks 0.5 0.5 0.5", "Ns 20"]
+        lines += [f"usemtl m{k}", "f 1 2 3"]
+    (tmp_path / "a.mtl").write_text("\n".join(mtl) + "\n")
+    (tmp_path / "a.obj").write_text("mtllib a.mtl\n" + "\n".join(lines) + "\n")
+    from shprobe.loaders import SceneWarning, load_scene
+
+    with pytest.warns(SceneWarning) as record:
+        load_scene(tmp_path / "a.obj")
+    text = [str(w.message) for w in record if "Ks/Ns" in str(w.message)]
+    assert len(text) == 1 and "6 materials ('" in text[0] and "' and 3 more)" in text[0]
