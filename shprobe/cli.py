@@ -16,6 +16,7 @@ import importlib
 import os
 import signal
 import sys
+import warnings
 
 from . import __version__
 from .errors import ShprobeError
@@ -116,6 +117,11 @@ def _os_error_line(exc: OSError) -> str:
     return reason
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line on stderr, ``warning: ...``, without Python's source location."""
+    print(f"warning: {message}", file=sys.stderr)
+
+
 def _quiet_broken_pipe() -> int:
     """stdout's reader went away (``shprobe ... | head``): stop quietly, as a killed pipeline member does."""
     try:
@@ -143,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         check_paths(args)
         from .commands._progress import announce_compiles
 
-        with announce_compiles():
+        with announce_compiles(), warnings.catch_warnings():
+            warnings.showwarning = _show_warning  # every warning one line, as the commands print theirs
             rc = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
         return rc

@@ -140,3 +140,16 @@ def test_quick_bench_prints_no_ratios(tmp_path, capsys):
     assert any("ratio_vs_numpy" in r for r in doc["results"])  # the JSON keeps every field
     table = [line for line in printed.splitlines() if line.startswith("sh_")]
     assert len(table) == len(doc["results"])
+
+
+def test_warnings_are_one_line_without_a_source_location(tmp_path, capsys):
+    """A warning raised anywhere under a command prints as ``warning: ...`` on stderr, no file:line, no code."""
+    from shprobe.cli import main
+
+    mesh = tmp_path / "m.obj"
+    mesh.write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n")
+    (tmp_path / "m.mtl").write_text("newmtl a\nKd 0.5 0.5 0.5\nKs 1 1 1\nNs 10\n")
+    assert main(["scene", "info", str(mesh)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and all(line.startswith("warning: ") for line in err)
+    assert not any(".py:" in line for line in err)

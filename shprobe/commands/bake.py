@@ -8,6 +8,8 @@ at sample points (:func:`shprobe.fit.fit`, default options) before it is written
 
 from __future__ import annotations
 
+import sys
+
 import time
 import warnings
 from pathlib import Path
@@ -116,7 +118,7 @@ def run(args) -> int:
         warnings.simplefilter("always")
         scene = resolve(args.scene)
     for w in caught:
-        print(f"warning: {w.message}")
+        print(f"warning: {w.message}", file=sys.stderr)
     scene.require_light(args.scene, allow_dark=args.allow_dark)
     grid = placed_grid(scene, args)
     print(f"grid: {grid.describe()}")

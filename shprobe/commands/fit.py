@@ -7,6 +7,8 @@ the fitted volume, same format, to ``-o F.npz`` (atomically).
 
 from __future__ import annotations
 
+import sys
+
 import dataclasses
 import warnings
 
@@ -142,7 +144,7 @@ def fit_with_bar(scene, volume, options, *, device, threads, label: str, progres
         raise
     bar.close()
     for w in caught:
-        print(f"warning: {w.message}")
+        print(f"warning: {w.message}", file=sys.stderr)
     return fitted
 
 
@@ -159,7 +161,7 @@ def run(args) -> int:
         warnings.simplefilter("always")
         scene = resolve(args.scene)
     for w in caught:
-        print(f"warning: {w.message}")
+        print(f"warning: {w.message}", file=sys.stderr)
     fitted = fit_with_bar(scene, volume, options, device=device, threads=args.threads,
                           label=scene.name or args.scene, progress=not args.no_progress)
     path = fitted.save(args.output)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import warnings
 
 
@@ -23,7 +25,7 @@ def _info(args) -> int:
         warnings.simplefilter("always")
         scene = resolve(args.scene)
     for w in caught:
-        print(f"warning: {w.message}")
+        print(f"warning: {w.message}", file=sys.stderr)
     print(scene.summary())
     print(f"fingerprint: {scene.fingerprint()}")
     return 0
