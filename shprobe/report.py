@@ -383,6 +383,9 @@ def _baseline_table(result) -> list[str]:
             st = b[which][kind]
             lines.append(f"| {kind} | {label} | {st.count} | {_pct(st.median)} | {_pct(st.mean)} | {_pct(st.p95)} | "
                          f"{_pct(st.bias)} |")
+    if "leak" in b["uniform"]:
+        lines += ["", f"Leak into the dark rooms (of the lit rooms' irradiance): uniform {_pct(b['uniform']['leak'], 2)}, "
+                      f"adaptive {_pct(b['volume']['leak'], 2)}."]
     return lines
 
 
@@ -536,7 +539,7 @@ def _markdown(result, files: list[str], command: str | None) -> str:
         lk = result.leak
         lines += ["## Light leak", "",
                   f"Dark room {lk['dark_room']}, lit room {lk['lit_room']} ({lk['dark_points']} / {lk['lit_points']} "
-                  "points).", "",
+                  "points; each dark point's excess is taken over its own lit room's mean).", "",
                   "| quantity | value |", "|---|---:|",
                   f"| mean E_ref, lit room | {_num(lk['lit_mean_ref'])} W/m^2 |",
                   f"| mean E_ref, dark room | {_num(lk['dark_mean_ref'])} W/m^2 "

@@ -602,7 +602,8 @@ def uniform_baseline(scene, volume: ProbeVolume, query: "QueryPoints", e_ref, e_
                      rays: int, bounces: int, device) -> dict:
     """The uniform default grid (``shprobe bake --layout walls``: the longest extent / 8) baked like ``volume``
     and measured at the same points: ``{grid, probe_count, uniform, volume, median_ratio, probe_ratio}``,
-    ``uniform`` and ``volume`` each ``{all, surface, free}`` luminance :class:`ErrorStats`."""
+    ``uniform`` and ``volume`` each ``{all, surface, free}`` luminance :class:`ErrorStats` (and ``leak``,
+    :func:`leak_study`'s, where the scene names rooms)."""
     from .query import irradiance
 
     grid = default_grid(scene, spacing_fraction=1.0 / UNIFORM_DEFAULT_PROBES_LONGEST_AXIS, layout=ProbeLayout.WALLS)
@@ -610,11 +611,15 @@ def uniform_baseline(scene, volume: ProbeVolume, query: "QueryPoints", e_ref, e_
     means = _means(e_ref)
     lum_r, lum_se = cv.luminance(e_ref), luminance_stderr(e_ref_se)
     out = {"grid": grid.describe(), "probe_count": grid.probe_count}
+    pairs = _rooms(scene)
     for name, v in (("uniform", uniform), ("volume", volume)):
         lum_p = cv.luminance(np.asarray(irradiance(v, query.points, query.normals, device=device), np.float64))
         out[name] = {kind: error_stats(lum_p[m], lum_r[m], lum_se[m], eps=s.eps, mean_ref=means[0])
                      for kind, m in (("all", np.ones(query.count, bool)), ("surface", query.on_surface),
                                      ("free", ~query.on_surface))}
+        leak = leak_study(query.points, lum_p, lum_r, lum_se, pairs, lambda m: None) if pairs else None
+        if leak is not None:
+            out[name]["leak"] = leak["leak"]
     adaptive_median = out["volume"]["all"].median
     out["median_ratio"] = out["uniform"]["all"].median / adaptive_median if adaptive_median > 0 else None
     out["probe_ratio"] = volume.probe_count / grid.probe_count
@@ -693,9 +698,9 @@ def default_camera(scene, size=(160, 160)):
     name = getattr(scene, "name", "") or scene.metadata.get("builtin", "")
     if name == "cornell_box":
         return Camera(eye=(0.278, 0.273, -0.800), target=(0.278, 0.273, 0.0), fov_y=39.3, width=w, height=h)
-    rooms = _rooms(scene)
-    if rooms is not None:
-        (lit_lo, lit_hi), (dark_lo, dark_hi) = rooms
+    rooms = _rooms(scene) if "room_a" in scene.metadata else []  # the two-room view; buildings keep the outside one
+    if len(rooms) == 1:
+        (lit_lo, lit_hi), (dark_lo, dark_hi) = rooms[0]
         # stand in the dark room's far corner, look at the wall it shares with the lit one
         lit_c, dark_c = 0.5 * (lit_lo + lit_hi), 0.5 * (dark_lo + dark_hi)
         axis = int(np.argmax(np.abs(lit_c - dark_c)))
@@ -718,26 +723,67 @@ def default_camera(scene, size=(160, 160)):
     return Camera(eye=tuple(eye), target=tuple(c), fov_y=50.0, width=w, height=h)
 
 
-def _rooms(scene):
-    """``((lit_lo, lit_hi), (dark_lo, dark_hi))`` of a two-room scene's metadata, else None."""
+def _rooms(scene) -> list:
+    """``[(lit_lo, lit_hi), (dark_lo, dark_hi)]`` pairs of rooms a wall separates, from the scene's metadata:
+    a two-room scene's ``room_a``/``room_b`` (the lit one holds the emitters), or ``leak_pairs`` naming
+    boxes of ``rooms`` (as the atrium's). Empty when the scene names none."""
     meta = scene.metadata
+    box = lambda v: tuple(np.asarray(x, np.float64) for x in v)  # noqa: E731
+    if "leak_pairs" in meta and isinstance(meta.get("rooms"), dict):
+        rooms = meta["rooms"]
+        return [(box(rooms[p["lit"]]), box(rooms[p["dark"]])) for p in meta["leak_pairs"]
+                if p.get("lit") in rooms and p.get("dark") in rooms]
     if "room_a" not in meta or "room_b" not in meta:
-        return None
-    a = tuple(np.asarray(v, np.float64) for v in meta["room_a"])
-    b = tuple(np.asarray(v, np.float64) for v in meta["room_b"])
+        return []
+    a, b = box(meta["room_a"]), box(meta["room_b"])
     em = scene.emitters
     if len(em.triangles) == 0:
-        return None
+        return []
     pos = scene.positions.astype(np.float64)[scene.indices[np.asarray(em.triangles)]].mean(axis=(0, 1))
 
-    def inside(box) -> bool:
-        return bool(np.all(pos >= box[0]) and np.all(pos <= box[1]))
+    def inside(r) -> bool:
+        return bool(np.all(pos >= r[0]) and np.all(pos <= r[1]))
 
     if inside(a) and not inside(b):
-        return a, b
+        return [(a, b)]
     if inside(b) and not inside(a):
-        return b, a
-    return None
+        return [(b, a)]
+    return []
+
+
+def leak_study(points: np.ndarray, lum_p: np.ndarray, lum_r: np.ndarray, lum_se: np.ndarray, pairs: list,
+               stats) -> dict | None:
+    """Light leaking through the walls of ``pairs`` (:func:`_rooms`): each dark-room point's excess
+    ``(E_probe - E_ref)`` over its lit room's mean reference irradiance, averaged over every pair's dark
+    points (pairs without points in both rooms are left out). ``stats(mask)`` gives the luminance stats."""
+    lit_all = np.zeros(points.shape[0], bool)
+    dark_all = np.zeros(points.shape[0], bool)
+    excess, noise, lit_means, used = [], [], [], []
+    for (lit_lo, lit_hi), (dark_lo, dark_hi) in pairs:
+        in_lit = np.all((points >= lit_lo) & (points <= lit_hi), axis=1)
+        in_dark = np.all((points >= dark_lo) & (points <= dark_hi), axis=1)
+        if not (in_lit.any() and in_dark.any()):
+            continue
+        lit_ref = float(lum_r[in_lit].mean())
+        excess.append((lum_p[in_dark] - lum_r[in_dark]) / lit_ref)
+        noise.append(lum_se[in_dark] / lit_ref)
+        lit_means.append(lit_ref)
+        used.append([[lit_lo.tolist(), lit_hi.tolist()], [dark_lo.tolist(), dark_hi.tolist()]])
+        lit_all |= in_lit
+        dark_all |= in_dark
+    if not excess:
+        return None
+    ex, se = np.concatenate(excess), np.concatenate(noise)
+    one = len(used) == 1
+    return {
+        "lit_room": used[0][0] if one else f"{len(used)} lit rooms", "dark_room": used[0][1] if one else
+        f"{len(used)} dark rooms (the scene's leak_pairs)", "pairs": used,
+        "lit_points": int(lit_all.sum()), "dark_points": int(ex.size),
+        "lit_mean_ref": float(lum_r[lit_all].mean()), "dark_mean_ref": float(lum_r[dark_all].mean()),
+        "dark_mean_probe": float(lum_p[dark_all].mean()), "leak": float(ex.mean()),
+        "leak_stderr": float(np.sqrt(np.sum(se ** 2)) / ex.size), "leak_p95": float(np.percentile(ex, 95)),
+        "dark_stats": stats(dark_all), "lit_stats": stats(lit_all),
+    }
 
 
 # --------------------------------------------------------------------------- result
@@ -1258,30 +1304,11 @@ def validate(
     )
 
     leak = None
-    rooms = _rooms(scene)
-    if rooms is not None:
-        (lit_lo, lit_hi), (dark_lo, dark_hi) = rooms
-        in_lit = np.all((query.points >= lit_lo) & (query.points <= lit_hi), axis=1)
-        in_dark = np.all((query.points >= dark_lo) & (query.points <= dark_hi), axis=1)
-        if in_lit.any() and in_dark.any():
-            lit_ref = float(lum_r[in_lit].mean())
-            excess = (lum_p[in_dark] - lum_r[in_dark]) / lit_ref
-            leak = {
-                "lit_room": [lit_lo.tolist(), lit_hi.tolist()],
-                "dark_room": [dark_lo.tolist(), dark_hi.tolist()],
-                "lit_points": int(in_lit.sum()),
-                "dark_points": int(in_dark.sum()),
-                "lit_mean_ref": lit_ref,
-                "dark_mean_ref": float(lum_r[in_dark].mean()),
-                "dark_mean_probe": float(lum_p[in_dark].mean()),
-                "leak": float(excess.mean()),
-                "leak_stderr": float(np.sqrt(np.sum(lum_se[in_dark] ** 2)) / in_dark.sum() / lit_ref),
-                "leak_p95": float(np.percentile(excess, 95)),
-                "dark_stats": lum_stats(in_dark),
-                "lit_stats": lum_stats(in_lit),
-            }
-        else:
-            notes.append("the leak metric needs query points in both rooms; none fell in one of them")
+    pairs = _rooms(scene)
+    if pairs:
+        leak = leak_study(query.points, lum_p, lum_r, lum_se, pairs, lum_stats)
+        if leak is None:
+            notes.append("the leak metric needs query points in both rooms of a pair; none had them")
 
     failures: list = []
 

@@ -286,3 +286,24 @@ def test_free_points_keep_clear_of_the_walls():
     # and the estimate the study bins by agrees with the exact distance
     np.testing.assert_array_less(wall_distance - 1e-9, q.surface_distance)
     assert np.all(q.surface_distance <= wall_distance * 1.06 + 1e-9)
+
+
+def test_leak_study_over_several_wall_pairs():
+    """Each dark point's excess is over its own lit room's mean; pairs without points in both rooms drop out."""
+    from shprobe.validate import leak_study
+
+    box = lambda lo, hi: (np.asarray(lo, float), np.asarray(hi, float))  # noqa: E731
+    pairs = [(box([0, 0, 0], [1, 1, 1]), box([1, 0, 0], [2, 1, 1])),
+             (box([0, 0, 5], [1, 1, 6]), box([1, 0, 5], [2, 1, 6])),
+             (box([9, 9, 9], [10, 10, 10]), box([8, 8, 8], [8.5, 8.5, 8.5]))]  # no points: left out
+    points = np.array([[0.5, 0.5, 0.5], [0.2, 0.2, 0.2], [1.5, 0.5, 0.5], [0.5, 0.5, 5.5], [1.5, 0.5, 5.5]])
+    ref = np.array([10.0, 6.0, 1.0, 4.0, 0.5])
+    probe = np.array([10.0, 6.0, 3.0, 4.0, 1.5])
+    se = np.full(5, 0.1)
+    out = leak_study(points, probe, ref, se, pairs, lambda mask: int(mask.sum()))
+    # pair 1: lit mean 8, excess 2 / 8; pair 2: lit mean 4, excess 1 / 4
+    assert out["leak"] == pytest.approx(np.mean([2 / 8, 1 / 4]))
+    assert out["dark_points"] == 2 and out["lit_points"] == 3 and len(out["pairs"]) == 2
+    assert out["leak_stderr"] == pytest.approx(np.sqrt((0.1 / 8) ** 2 + (0.1 / 4) ** 2) / 2)
+    assert out["dark_stats"] == 2 and out["lit_stats"] == 3
+    assert leak_study(points, probe, ref, se, pairs[2:], lambda m: 0) is None

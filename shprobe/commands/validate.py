@@ -170,6 +170,8 @@ def run(args) -> int:
         print(f"against the uniform default grid ({b['probe_count']} probes): median {b['uniform']['all'].median:.1%}, "
               f"this volume ({result.volume['probe_count']} probes, {b['probe_ratio']:.2f}x) "
               f"{b['volume']['all'].median:.1%}{ratio}")
+        if "leak" in b["uniform"]:
+            print(f"  leak into the dark rooms: uniform {b['uniform']['leak']:.2%}, this volume {b['volume']['leak']:.2%}")
     if result.fit is not None:
         _print_fit(result.fit)
     if args.quick:
