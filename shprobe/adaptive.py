@@ -9,12 +9,14 @@ cells) and of Greger et al.'s irradiance volumes ("The Irradiance Volume", IEEE 
 Layout
 ------
 * **Levels.** The box (the scene's bounds in the grid's frame, less :data:`~shprobe.grid.WALL_INSET`
-  of a quarter of ``max_spacing`` on every face, as the uniform ``walls`` layout insets its outer probes) is cut into
-  ``ceil(extent / max_spacing)`` root cells per axis (level 0). Each finer level halves
-  every axis longer than 3/4 of the cell's longest axis (cells stay close to cubes in flat
-  scenes), down to the finest level whose cells are no smaller than ``min_spacing``. All
-  levels are subdivisions of one **finest lattice** of ``lattice`` cells of ``spacing``
-  metres: a level-``l`` cell spans ``level_scale[l]`` finest cells per axis.
+  of a quarter of ``max_spacing`` on every face, as the uniform ``walls`` layout insets its
+  outer probes; a flat scene's box is thickened) is cut into ``ceil(extent / max_spacing)``
+  root cells per axis (level 0). Each finer level halves every axis longer than 3/4 of the
+  cell's longest axis (cells stay close to cubes in flat scenes), down to the finest level
+  whose cells are no smaller than about ``min_spacing``. All levels are subdivisions of one
+  **finest lattice** of ``lattice`` cells of ``lattice_spacing`` metres: a level-``l`` cell
+  spans ``level_scale[l]`` finest cells per axis (``spacing`` is the finest level that has
+  leaves).
 * **Leaves.** A cell is split into its children while geometry lies in it or within one
   finest cell of it, the largest :func:`split_priority` (surface area times size) first, until
   the next splits would pass the probe budget. The tree is kept
@@ -25,8 +27,10 @@ Layout
   neighbour, but is not one of its corners, is *hanging* (the finite-element term). Its
   coefficients are not its own: :meth:`AdaptiveGrid.stitch` sets them to the coarser leaf's
   trilinear interpolation at that point, so plain trilinear blending is continuous across
-  every level boundary (Unreal stitches its detail bricks to their parents the same way).
-  Hanging probes are still traced: their hit-distance maps and validity are their own.
+  every level boundary (Unreal stitches its detail bricks to their parents the same way);
+  the DDGI weights still differ across it by about 2% (docs/accuracy.md). Hanging probes are
+  still traced: their hit-distance maps and validity are their own. ``seamless=False`` keeps
+  their own light instead.
 * **Lookup.** Every finest cell holds the index of the leaf that covers it (the
   indirection grid), and every leaf its origin, size and eight corner probes, so a query
   finds its leaf with one read and blends its eight corners as a uniform grid blends a
