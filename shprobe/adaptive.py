@@ -102,6 +102,9 @@ class PlacementOptions:
     """Smallest probe spacing (near geometry), metres; None: ``max_spacing / 8`` (four levels)."""
     probe_budget: int | None = None
     """Most probes; None: twice the probe count of the uniform default grid (longest extent / 8, walls layout)."""
+    probe_density: float | None = None
+    """Instead of ``probe_budget``: most probes per square metre of the scene's surface (the budget becomes
+    this times the triangles' total area, and at least the coarsest level), so it scales with a model."""
     margin: float = 0.0
     """Grows (negative: shrinks) the scene's bounds on every side before placing, metres."""
     seamless: bool = True
@@ -114,6 +117,17 @@ class PlacementOptions:
         object.__setattr__(self, "min_spacing", _check_optional_positive("min_spacing", self.min_spacing))
         if self.max_spacing is not None and self.min_spacing is not None and self.min_spacing > self.max_spacing:
             raise InvalidArgumentError("min_spacing", f"must not exceed max_spacing ({self.min_spacing} > {self.max_spacing})")
+        d = self.probe_density
+        if d is not None:
+            try:
+                d = float(d)
+            except (TypeError, ValueError):
+                raise InvalidArgumentError("probe_density", f"must be a number of probes per m^2, got {d!r}") from None
+            if not (math.isfinite(d) and d > 0.0):
+                raise InvalidArgumentError("probe_density", f"must be a positive number of probes per m^2, got {d}")
+            if self.probe_budget is not None:
+                raise InvalidArgumentError("probe_density", "give probe_budget or probe_density, not both")
+            object.__setattr__(self, "probe_density", d)
         b = self.probe_budget
         if b is not None:
             if isinstance(b, bool) or not isinstance(b, (int, np.integer)) or b < 8:
@@ -129,7 +143,7 @@ class PlacementOptions:
 
     def to_dict(self) -> dict:
         return {"max_spacing": self.max_spacing, "min_spacing": self.min_spacing, "probe_budget": self.probe_budget,
-                "margin": self.margin, "seamless": self.seamless}
+                "probe_density": self.probe_density, "margin": self.margin, "seamless": self.seamless}
 
 
 def _box(scene_or_bounds, rotation: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
@@ -163,10 +177,23 @@ def resolve_placement(scene_or_bounds, options: PlacementOptions | None = None, 
     min_spacing = opts.min_spacing if opts.min_spacing is not None else max_spacing / 8.0
     min_spacing = min(min_spacing, max_spacing)
     budget = opts.probe_budget
-    if budget is None:
+    if opts.probe_density is not None:
+        budget = max(8, int(math.ceil(opts.probe_density * surface_area(scene_or_bounds))))
+    elif budget is None:
         uniform = ProbeGrid.fit((tuple(lo), tuple(hi)), spacing=longest / UNIFORM_DEFAULT_PROBES_LONGEST_AXIS)
         budget = 2 * uniform.probe_count
-    return replace(opts, max_spacing=max_spacing, min_spacing=min_spacing, probe_budget=int(budget))
+    return replace(opts, max_spacing=max_spacing, min_spacing=min_spacing, probe_budget=int(budget),
+                   probe_density=None)
+
+
+def surface_area(scene) -> float:
+    """Total area of a scene's triangles, m^2 (0 for bounds or a sky)."""
+    positions = np.asarray(getattr(scene, "positions", np.zeros((0, 3))), dtype=np.float64)
+    indices = np.asarray(getattr(scene, "indices", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    if indices.shape[0] == 0 or bool(getattr(scene, "metadata", {}).get("sky_only", False)):
+        return 0.0
+    t = positions[indices]
+    return float(0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
 
 
 # --------------------------------------------------------------------------- levels and geometry
@@ -417,6 +444,8 @@ class AdaptiveGrid:
         lattice = root * scales[0]
         spacing = extent / lattice
         tree = _Octree(root, scales)
+        if options is not None and options.probe_density is not None and tree.probe_count > opts.probe_budget:
+            opts = replace(opts, probe_budget=tree.probe_count)  # a density's budget is at least the coarsest level
         if tree.probe_count > opts.probe_budget:
             raise InvalidArgumentError(
                 "probe_budget", f"{opts.probe_budget} probes cannot hold even the coarsest level "

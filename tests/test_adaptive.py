@@ -455,3 +455,21 @@ def test_stored_grids_that_break_the_layout_are_refused():
     with pytest.raises(InvalidArgumentError, match="exceeds"):
         AdaptiveGrid.from_dict(dict(unbalanced, level_scale=[[100000] * 3, [1, 1, 1]], lattice=[100000] * 3,
                                     leaves=[0, 0, 0, 0]))
+
+
+def test_a_probe_density_sets_the_budget_from_the_surface(two_rooms):
+    from shprobe.adaptive import surface_area
+
+    tri = two_rooms.positions.astype(np.float64)[two_rooms.indices]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    assert surface_area(two_rooms) == pytest.approx(area)
+    opts = resolve_placement(two_rooms, PlacementOptions(probe_density=3.0))
+    assert opts.probe_budget == int(np.ceil(3.0 * area)) and opts.probe_density is None
+    g = AdaptiveGrid.fit(two_rooms, PlacementOptions(probe_density=3.0))
+    assert g.probe_count <= opts.probe_budget and g.probe_count > 0.8 * opts.probe_budget
+    tiny = AdaptiveGrid.fit(two_rooms, PlacementOptions(probe_density=1e-6))  # at least the coarsest level
+    assert np.all(tiny.leaf_level == 0)
+    with pytest.raises(InvalidArgumentError, match="not both"):
+        PlacementOptions(probe_budget=100, probe_density=1.0)
+    with pytest.raises(InvalidArgumentError):
+        PlacementOptions(probe_density=-1.0)

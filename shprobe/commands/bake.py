@@ -47,6 +47,8 @@ def register(subparsers) -> None:
                           help="smallest probe spacing, near geometry, metres (default: max spacing / 8)")
     adaptive.add_argument("--probe-budget", type=int, default=None, metavar="N",
                           help="most probes (default: twice the uniform default grid's probe count)")
+    adaptive.add_argument("--probe-density", type=float, default=None, metavar="D",
+                          help="instead of --probe-budget: most probes per square metre of the scene's surface")
     adaptive.add_argument("--seams", action="store_true",
                           help="keep the probes on finer leaves' faces their own light instead of stitching them to "
                           "the coarser neighbour (a little more accurate, not continuous across levels)")
@@ -89,14 +91,15 @@ def placed_grid(scene, args):
 
     uniform_args = args.spacing is not None or args.resolution is not None
     layout = args.layout or (ProbeLayout.WALLS.value if uniform_args else "adaptive")
-    adaptive_args = [f"--{k.replace('_', '-')}" for k in ("max_spacing", "min_spacing", "probe_budget")
-                     if getattr(args, k) is not None]
+    adaptive_args = [f"--{k.replace('_', '-')}" for k in ("max_spacing", "min_spacing", "probe_budget",
+                                                           "probe_density") if getattr(args, k) is not None]
     if layout == "adaptive":
         if uniform_args:
             raise InvalidArgumentError("--layout", "adaptive places its own probes: give --max-spacing, "
                                        "--min-spacing or --probe-budget instead of --spacing/--resolution")
         return AdaptiveGrid.fit(scene, PlacementOptions(max_spacing=args.max_spacing, min_spacing=args.min_spacing,
-                                                        probe_budget=args.probe_budget, margin=args.margin,
+                                                        probe_budget=args.probe_budget,
+                                                        probe_density=args.probe_density, margin=args.margin,
                                                         seamless=not args.seams))
     if adaptive_args or args.seams:
         raise InvalidArgumentError((adaptive_args or ["--seams"])[0], f"applies to --layout adaptive, not {layout}")
@@ -124,8 +127,12 @@ def run(args) -> int:
     print(f"grid: {grid.describe()}")
     placement = getattr(grid, "placement", None)
     if placement is not None:
-        given = {"max_spacing": args.max_spacing, "min_spacing": args.min_spacing, "probe_budget": args.probe_budget}
+        given = {"max_spacing": args.max_spacing, "min_spacing": args.min_spacing,
+                 "probe_budget": args.probe_budget if args.probe_density is None else args.probe_density}
         how = lambda k: "given" if given[k] is not None else "from the scene"  # noqa: E731
+        if args.probe_density is not None:
+            how = lambda k, how=how: (f"{number_text(args.probe_density)} per m^2 of surface"  # noqa: E731
+                                      if k == "probe_budget" else how(k))
         print(f"placement: max spacing {number_text(placement.max_spacing)} m ({how('max_spacing')}), min spacing "
               f"{number_text(placement.min_spacing)} m ({how('min_spacing')}), probe budget {placement.probe_budget} "
               f"({how('probe_budget')})")

@@ -37,6 +37,8 @@ def register(subparsers) -> None:
                       "--spacing) or centres")
     bake.add_argument("--probe-budget", type=int, metavar="N",
                       help="adaptive layout: most probes (default: twice the uniform default grid's)")
+    bake.add_argument("--probe-density", type=float, metavar="D",
+                      help="adaptive layout: instead of --probe-budget, most probes per square metre of surface")
     bake.add_argument("--max-spacing", type=float, metavar="S",
                       help="adaptive layout: probe spacing in open space, metres (default: 1/4 of the longest extent)")
     bake.add_argument("--min-spacing", type=float, metavar="S",
@@ -107,7 +109,7 @@ def run(args) -> int:
         raise InvalidArgumentError("--bounces", f"must be a non-negative integer, got {args.bounces}")
     if args.volume is not None:
         given = [f"--{k.replace('_', '-')}" for k in ("spacing", "rays", "order", "bounces", "layout", "probe_budget",
-                                                       "max_spacing", "min_spacing", "seams")
+                                                       "probe_density", "max_spacing", "min_spacing", "seams")
                  if getattr(args, k) is not None]
         if given:
             raise InvalidArgumentError(given[0], "sets the bake, which --volume replaces; give one or the other")
@@ -131,7 +133,8 @@ def run(args) -> int:
                        ("order", args.order), ("bounces", args.bounces), ("layout", args.layout)):
         if value is not None:
             overrides[key] = value
-    placement = {k: getattr(args, k) for k in ("probe_budget", "max_spacing", "min_spacing") if getattr(args, k) is not None}
+    placement = {k: getattr(args, k) for k in ("probe_budget", "probe_density", "max_spacing", "min_spacing")
+                 if getattr(args, k) is not None}
     if args.seams:
         placement["seamless"] = False
     if placement:
