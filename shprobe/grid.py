@@ -179,6 +179,11 @@ class ProbeGrid:
         return nx * ny * nz
 
     @property
+    def lattice_spacing(self) -> np.ndarray:
+        """``[3]`` the spacing of the lattice the blend kernels index: ``spacing`` (as an adaptive grid's)."""
+        return self.spacing
+
+    @property
     def cell_diagonal(self) -> float:
         """Length of one cell's diagonal, metres."""
         return float(np.linalg.norm(self.spacing))

@@ -102,7 +102,7 @@ class DeviceVolume:
         self.map_nearest = wp.array(nearest.astype(np.float32), dtype=float, device=dev)
         self.to_local = wp.mat33(*grid.rotation.T.astype(np.float32).reshape(-1))
         self.origin = wp.vec3(*grid.origin.astype(np.float32))
-        self.inv_spacing = wp.vec3(*(1.0 / getattr(grid, "lattice_spacing", grid.spacing)).astype(np.float32))
+        self.inv_spacing = wp.vec3(*(1.0 / grid.lattice_spacing).astype(np.float32))
         self.octree = isinstance(grid, AdaptiveGrid)
         self._upload_layout(grid)
         self.all_invalid = not bool(np.any(volume.state != ProbeState.INVALID))
@@ -525,7 +525,7 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
             to_probe = x - p[:, None, :]
             length = np.linalg.norm(to_probe, axis=2)
             # kernels.interpolate.COINCIDENT_CELLS of the lattice the kernels index
-            near = 1e-4 * float(np.min(getattr(grid, "lattice_spacing", grid.spacing)))
+            near = 1e-4 * float(np.min(grid.lattice_spacing))
             cos_t = np.where(length > near, np.einsum("nck,nk->nc", to_probe, n) / np.where(length > near, length, 1.0), 1.0)
             wrap = 0.5 * (cos_t + 1.0)
             w = w * (wrap * wrap + 0.2)
