@@ -43,10 +43,12 @@ the longest extent (twice the uniform default's spacing), ``min_spacing`` an eig
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.ndimage import maximum_filter
 
 from .errors import InvalidArgumentError
 from .grid import DEFAULT_PROBES_LONGEST_AXIS, WALL_INSET, ProbeGrid, _rotation, _vec3
@@ -258,8 +260,6 @@ def _block_sums(values: np.ndarray, scale: np.ndarray) -> np.ndarray:
 
 def _grown(area: np.ndarray) -> np.ndarray:
     """``[nz, ny, nx]`` bool: geometry in the finest cell or in one of its 26 neighbours."""
-    from scipy.ndimage import maximum_filter
-
     return maximum_filter(area > 0.0, size=3, mode="constant", cval=False)
 
 
@@ -358,8 +358,6 @@ class _Octree:
         ``area [nz, ny, nx]``: surface area per finest cell (m^2); ``cell_size [3]``: a finest cell, metres.
         A split that would pass the budget is skipped; refinement ends after :data:`MAX_SKIPPED` in a row.
         """
-        import heapq
-
         near = _grown(area).astype(np.int64)
         level_area = [_block_sums(area, sc) for sc in self.scales]
         level_near = [_block_sums(near, sc) for sc in self.scales]

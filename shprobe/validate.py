@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from . import conventions as cv
 from .errors import InvalidArgumentError
@@ -144,9 +145,9 @@ class ValidateSettings:
     placement: PlacementOptions = field(default_factory=PlacementOptions)
     """Options of the adaptive layout (None fields: derived from the scene)."""
     compare_uniform: bool = True
-    """With an adaptive volume, also bake the uniform default grid (walls, ``spacing_fraction`` of the longest
-    extent / 8, what the adaptive default's probe budget is set against) with the same rays, bounces and order,
-    and measure it at the same points (``result.baseline``)."""
+    """With an adaptive volume, also bake the uniform default grid (walls, the longest extent / 8: what the
+    adaptive default's probe budget is set against) with the same rays, bounces and order, and measure it at
+    the same points (``result.baseline``)."""
     rays: int = 1024
     """Rays per probe of the baked volume."""
     order: int = 2
@@ -442,8 +443,6 @@ def _nearest_probe_distance(volume: ProbeVolume, points: np.ndarray) -> np.ndarr
     """Distance ``[N]`` to the nearest probe (baked positions; on a uniform grid among the 27 lattice neighbours)."""
     grid = volume.grid
     if isinstance(grid, AdaptiveGrid):
-        from scipy.spatial import cKDTree
-
         return cKDTree(volume.positions()).query(points)[0] if points.shape[0] else np.zeros(0)
     res = np.asarray(grid.resolution)
     positions = volume.positions()
