@@ -27,11 +27,15 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
     leaves a half-written output or a stray temporary file behind. An :class:`OSError` of the
     file system while writing (a full disk, a read-only file system, no permission) is raised
     as :class:`ShprobeFileError` naming ``path``. ``suffix`` defaults to the target's own (some
-    writers choose the format from it).
+    writers choose the format from it). A symbolic link is followed (the file it names is replaced, not the
+    link); an existing target that is not a regular file (a device, a FIFO) is refused. Missing parent
+    folders are created.
     """
-    target = Path(path)
+    target = Path(os.path.realpath(path)) if os.path.islink(path) else Path(path)
     if target.is_dir():
-        raise ShprobeFileError(target, "is a directory, not a file to write")
+        raise ShprobeFileError(path, "is a directory, not a file to write")
+    if target.exists() and not target.is_file():
+        raise ShprobeFileError(path, "exists and is not a regular file (a device or a pipe); write to a file")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(

@@ -51,7 +51,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 
 from .errors import InvalidArgumentError
-from .grid import DEFAULT_PROBES_LONGEST_AXIS, WALL_INSET, ProbeGrid, _rotation, _vec3
+from .grid import DEFAULT_PROBES_LONGEST_AXIS, WALL_INSET, ProbeGrid, _rotation, _vec3, thicken_flat
 
 __all__ = ["AdaptiveGrid", "PlacementOptions", "resolve_placement", "UNIFORM_DEFAULT_PROBES_LONGEST_AXIS",
            "MAX_LEVELS", "grid_from_dict"]
@@ -72,9 +72,6 @@ INSET_LEVEL_SPACING = 0.25
 LEVEL_SLACK = 0.9
 #: Refinement ends after this many splits in a row were skipped for the budget.
 MAX_SKIPPED = 64
-#: A box axis thinner than ``FLAT_THRESHOLD`` of the longest (a flat scene) is thickened to ``FLAT_FRACTION`` of it.
-FLAT_THRESHOLD = 1e-3
-FLAT_FRACTION = 1.0 / 8.0
 #: Most surface samples taken to find the cells that hold geometry.
 MAX_SURFACE_SAMPLES = 1 << 22
 
@@ -161,10 +158,7 @@ def _box(scene_or_bounds, rotation: np.ndarray, margin: float) -> tuple[np.ndarr
     lo, hi = local.min(axis=0) - margin, local.max(axis=0) + margin
     if np.any(hi - lo < 0.0) or np.all(hi - lo <= 0.0):
         raise InvalidArgumentError("margin", f"leaves an empty box (extent {(hi - lo).tolist()})")
-    # a flat scene (a ground plane) gets a box 1/8 of its longest extent thick, probes on both sides of it
-    extent, longest = hi - lo, float(np.max(hi - lo))
-    pad = np.where(extent < FLAT_THRESHOLD * longest, 0.5 * (FLAT_FRACTION * longest - extent), 0.0)
-    return lo - pad, hi + pad
+    return thicken_flat(lo, hi)  # a flat scene (a ground plane): probes on both sides of it
 
 
 def resolve_placement(scene_or_bounds, options: PlacementOptions | None = None, *, rotation=None) -> PlacementOptions:

@@ -26,6 +26,10 @@ __all__ = ["ProbeGrid", "ProbeLayout", "WALL_INSET", "DEFAULT_PROBES_LONGEST_AXI
 
 #: Inset of the outer probes of :attr:`ProbeLayout.WALLS`, as a fraction of the spacing.
 WALL_INSET = 0.15
+#: A scene box axis thinner than ``FLAT_THRESHOLD`` of the longest (a flat scene, e.g. a ground plane) is
+#: thickened to ``FLAT_FRACTION`` of it, so probes sit on both sides of the surface.
+FLAT_THRESHOLD = 1e-3
+FLAT_FRACTION = 1.0 / 8.0
 #: Probes along the longest axis when :meth:`ProbeGrid.fit` is given neither spacing nor resolution
 #: (the uniform default grid; ``shprobe bake --layout walls`` without a spacing).
 DEFAULT_PROBES_LONGEST_AXIS = 8
@@ -43,6 +47,17 @@ class ProbeLayout(str, enum.Enum):
     CENTRES = "centres"
     """A probe at the centre of each cell of about ``spacing``: the outer probes sit half a
     cell inside the box, so points near its faces are extrapolated from the last layer."""
+
+
+def thicken_flat(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` with every axis thinner than :data:`FLAT_THRESHOLD` of the longest grown, about its
+    middle, to :data:`FLAT_FRACTION` of it (an empty box stays empty)."""
+    extent = hi - lo
+    longest = float(np.max(extent))
+    if not longest > 0.0:
+        return lo, hi
+    pad = np.where((extent >= 0.0) & (extent < FLAT_THRESHOLD * longest), 0.5 * (FLAT_FRACTION * longest - extent), 0.0)
+    return lo - pad, hi + pad
 
 
 def _vec3(name: str, value, *, positive: bool = False) -> np.ndarray:
@@ -152,6 +167,7 @@ class ProbeGrid:
             corners = pos
         local = corners @ rot  # rows are rot.T @ p
         lo, hi = local.min(axis=0) - float(margin), local.max(axis=0) + float(margin)
+        lo, hi = thicken_flat(lo, hi)
         extent = hi - lo
         if np.any(extent <= 0.0):
             raise InvalidArgumentError("margin", f"leaves an empty box (extent {extent.tolist()})")

@@ -980,7 +980,10 @@ def load_manifest(path: str | os.PathLike) -> Scene:
                 image = procedural_sky()
                 env_name = "procedural sky"
         ek.done()
-        environment = EnvironmentLight(image, intensity=intensity, rotation=rotation, name=env_name)
+        try:
+            environment = EnvironmentLight(image, intensity=intensity, rotation=rotation, name=env_name)
+        except InvalidArgumentError as exc:
+            raise ek.error(sources[0] if exc.argument == "image" else exc.argument, exc.problem) from None
 
     sun = None
     sk = top.table_of("sun")

@@ -163,6 +163,17 @@ def render(
 # --------------------------------------------------------------------------- command line
 
 
+def check_exposure(exposure) -> float:
+    """``--exposure`` as stops in [-64, 64], checked before a render so a bad value loses no work."""
+    try:
+        value = float(exposure or 0.0)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError("--exposure", f"must be a number of stops, got {exposure!r}") from None
+    if not -64.0 <= value <= 64.0:  # also refuses NaN
+        raise InvalidArgumentError("--exposure", f"must be a number of stops in [-64, 64], got {value}")
+    return value
+
+
 def _has_option(parser, option: str) -> bool:
     return option in getattr(parser, "_option_string_actions", {})
 
@@ -248,6 +259,7 @@ def run_volume_render(args) -> int:
             import PIL  # noqa: F401
         except ImportError:
             raise InvalidArgumentError("--png", "PNG output needs Pillow, which is not installed") from None
+        check_exposure(getattr(args, "exposure", 0.0))
     tonemap = getattr(args, "tonemap", "aces") or "aces"
     if tonemap not in TONEMAPS:
         raise InvalidArgumentError("--tonemap", f"must be one of {', '.join(TONEMAPS)}, got {tonemap!r}")

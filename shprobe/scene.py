@@ -405,8 +405,15 @@ class Sun:
         self.angular_diameter = float(self.angular_diameter)
         if not 0.0 < self.angular_diameter < np.pi:
             raise InvalidArgumentError(
-                "angular_diameter", f"must lie in (0, pi) radians, got {self.angular_diameter}"
+                "angular_diameter", f"must lie in (0, 180) degrees, got {np.rad2deg(self.angular_diameter):.4g} "
+                f"({self.angular_diameter:.4g} radians)"
             )
+        from .imageio import MAX_TEXEL
+
+        disc = max(self.irradiance) / (np.pi * np.sin(0.5 * self.angular_diameter) ** 2)
+        if disc > MAX_TEXEL:
+            raise InvalidArgumentError("irradiance", f"gives a disc radiance of {disc:.3g} W/(sr m^2), beyond what "
+                                                     f"float32 light transport can carry ({MAX_TEXEL:.2g})")
 
     @classmethod
     def from_radiance(cls, direction, radiance, angular_diameter: float = float(np.deg2rad(0.53))) -> "Sun":

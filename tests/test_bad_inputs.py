@@ -346,3 +346,40 @@ def test_render_refuses_another_scenes_volume(inputs, capsys):
     assert not (d / "x.exr").exists()
     vol.scene_fingerprint = cornell.fingerprint()  # its own scene renders
     assert render(cornell, vol, cam).shape == (6, 8, 3)
+
+
+def test_atomic_writes_follow_links_and_refuse_devices(tmp_path):
+    """A link's target file is replaced (the link stays); a FIFO or device is refused, untouched."""
+    import os
+
+    from shprobe._io import atomic_path
+    from shprobe.errors import ShprobeFileError
+
+    real = tmp_path / "real.txt"
+    real.write_text("old")
+    link = tmp_path / "link.txt"
+    link.symlink_to(real)
+    with atomic_path(link) as tmp:
+        tmp.write_text("new")
+    assert link.is_symlink() and real.read_text() == "new"
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    try:
+        with atomic_path(fifo) as tmp:
+            tmp.write_text("x")
+    except ShprobeFileError as exc:
+        assert "not a regular file" in str(exc)
+    else:
+        raise AssertionError("a FIFO was replaced")
+    assert fifo.exists() and not fifo.is_file() and sorted(p.name for p in tmp_path.iterdir()) == [
+        "fifo", "link.txt", "real.txt"]
+
+
+def test_bad_exposure_fails_before_the_render(tmp_path, capsys):
+    from shprobe.cli import main
+
+    out = tmp_path / "y.exr"
+    rc = main(["render", "cornell_box", "--reference", "--spp", "1", "--size", "8", "8", "-o", str(out),
+               "--png", str(tmp_path / "y.png"), "--exposure", "100"])
+    assert rc == 2 and not out.exists()
+    assert "--exposure" in capsys.readouterr().err

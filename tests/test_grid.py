@@ -161,3 +161,13 @@ def test_fit_without_spacing_is_the_uniform_default():
     assert ProbeGrid.fit(bounds).resolution == (8, 2, 4)
     with pytest.raises(InvalidArgumentError, match="not both"):
         ProbeGrid.fit(bounds, spacing=1.0, resolution=(2, 2, 2))
+
+
+def test_fit_thickens_a_flat_scene():
+    """A ground plane's box gets 1/8 of its longest extent in height, so probes sit on both sides of it."""
+    from types import SimpleNamespace
+
+    quad = SimpleNamespace(positions=np.array([[0.0, 0.0, 0.0], [8.0, 0.0, 0.0], [8.0, 0.0, 4.0], [0.0, 0.0, 4.0]]))
+    g = ProbeGrid.fit(quad, spacing=1.0)
+    y = np.unique(g.positions()[:, 1])
+    assert y.min() < 0.0 < y.max() and np.isclose(y.max() - y.min(), 1.0 - 2 * 0.15 * 1.0)  # walls inset of 1 m

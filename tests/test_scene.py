@@ -439,3 +439,13 @@ def test_environment_too_bright_for_float32_is_refused():
     EnvironmentLight(img, intensity=MAX_TEXEL / 2e20)
     with pytest.raises(InvalidArgumentError, match="float32"):
         EnvironmentLight(img, intensity=MAX_TEXEL / 1e19)
+
+
+def test_sun_too_bright_for_float32_is_refused():
+    from shprobe.scene import Sun
+
+    Sun((0.0, 1.0, 0.0), (1.0e3, 1.0e3, 1.0e3))
+    with pytest.raises(InvalidArgumentError, match="float32"):
+        Sun((0.0, 1.0, 0.0), (1.0e38, 5.0, 5.0))
+    with pytest.raises(InvalidArgumentError, match="degrees"):
+        Sun((0.0, 1.0, 0.0), (1.0, 1.0, 1.0), angular_diameter=np.deg2rad(200.0))

@@ -55,7 +55,7 @@ def _run(args) -> int:
         raise InvalidArgumentError("VOLUME", "a probe volume is shaded with --mode, not --reference")
     from .. import reference
     from ..imageio import write_exr, write_png
-    from ..render import camera_from_args, camera_text
+    from ..render import camera_from_args, camera_text, check_exposure
     from ..scenes import resolve
     from ._progress import rgb_text
 
@@ -64,6 +64,7 @@ def _run(args) -> int:
             import PIL  # noqa: F401
         except ImportError:
             raise InvalidArgumentError("--png", "PNG output needs Pillow, which is not installed") from None
+        check_exposure(args.exposure)
     scene = resolve(args.scene)
     scene.require_light(args.scene, allow_dark=args.allow_dark)
     camera, default = camera_from_args(args, scene)
