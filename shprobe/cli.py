@@ -2,7 +2,7 @@
 
 Each subcommand lives in :mod:`shprobe.commands` as a module with ``register(subparsers)``,
 which adds its parser and sets ``func``. Errors from bad input, and from the file system
-(a full disk, a read-only or missing folder), are one line on stderr and exit status 2; an
+(a full disk, a read-only file system, a folder that cannot be made), are one line on stderr and exit status 2; an
 interrupted run (Ctrl-C) exits 130 and a terminated one (SIGTERM) 143, both after removing
 any half-written output; a closed standard output (``shprobe ... | head``) ends the run
 quietly with 141. No traceback reaches the user. A command that has to compile Warp kernels
