@@ -51,7 +51,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 
 from .errors import InvalidArgumentError
-from .grid import DEFAULT_PROBES_LONGEST_AXIS, WALL_INSET, ProbeGrid, _rotation, _vec3, thicken_flat
+from .grid import DEFAULT_PROBES_LONGEST_AXIS, WALL_INSET, GridFrame, ProbeGrid, _rotation, _vec3, thicken_flat
 
 __all__ = ["AdaptiveGrid", "PlacementOptions", "resolve_placement", "UNIFORM_DEFAULT_PROBES_LONGEST_AXIS",
            "MAX_LEVELS", "grid_from_dict"]
@@ -393,7 +393,7 @@ def split_priority(area: float, size: float) -> float:
 # --------------------------------------------------------------------------- the grid
 
 
-class AdaptiveGrid:
+class AdaptiveGrid(GridFrame):
     """Probes at the corners of a balanced octree's leaves (see the module docstring).
 
     Build one with :meth:`fit`; ``AdaptiveGrid(origin, lattice_spacing, lattice, level_scale, leaf_level,
@@ -588,10 +588,6 @@ class AdaptiveGrid:
         return float(np.linalg.norm(self.level_spacing[int(self.leaf_level.min())]))
 
     @property
-    def is_rotated(self) -> bool:
-        return not np.allclose(self.rotation, np.eye(3), atol=1e-12)
-
-    @property
     def probe_level(self) -> np.ndarray:
         """``[probe_count]`` the finest level among the leaves each probe is a corner of."""
         out = np.zeros(self.probe_count, dtype=np.int64)
@@ -602,10 +598,6 @@ class AdaptiveGrid:
         """World positions ``[probe_count, 3]`` float64 of the probes (or of the given ``indices``)."""
         c = self.probe_coords if indices is None else self.probe_coords[np.asarray(indices, dtype=np.int64)]
         return self.origin + (c * self.lattice_spacing) @ self.rotation.T
-
-    def directions_to_local(self, dirs) -> np.ndarray:
-        """World directions ``[..., 3]`` in the volume's frame (``rotation.T @ w``)."""
-        return np.asarray(dirs, dtype=np.float64) @ self.rotation
 
     def to_local(self, points) -> np.ndarray:
         """World points ``[..., 3]`` in the grid's frame, relative to ``origin``, metres."""
@@ -622,6 +614,12 @@ class AdaptiveGrid:
         size = self.level_scale[self.leaf_level[leaf]] * self.lattice_spacing
         alpha = np.clip((p - self.leaf_origin[leaf] * self.lattice_spacing) / size, 0.0, 1.0)
         return leaf, alpha
+
+    def neighbours(self, indices) -> np.ndarray:
+        """``[n, K]`` the probes sharing a leaf with each of the probes ``indices [n]``, ascending, -1 padded."""
+        if getattr(self, "_neighbours", None) is None:
+            self._neighbours = self.neighbour_table()
+        return self._neighbours[np.asarray(indices, dtype=np.int64)]
 
     def neighbour_table(self) -> np.ndarray:
         """``[probe_count, K]`` the probes sharing a leaf with each probe, ascending, padded with -1."""

@@ -356,48 +356,15 @@ def dilate(grid: ProbeGrid | AdaptiveGrid, filled: np.ndarray, fields: dict[str,
     ``[probe_count, ...]``) and counts as filled from the next round on. Returns the updated
     ``filled`` mask (still False only where no probe was ever filled).
     """
-    if isinstance(grid, AdaptiveGrid):
-        return _dilate_table(grid.neighbour_table(), filled, fields)
-    nx, ny, nz = grid.resolution
     filled = np.asarray(filled, dtype=bool).reshape(-1).copy()
     flat = {k: v.reshape(filled.shape[0], -1) for k, v in fields.items()}
-    offsets = [(dz, dy, dx) for dz in (-1, 0, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dz, dy, dx) != (0, 0, 0)]
-    # Only the unfilled probes are visited (a handful in most volumes), their neighbours found
-    # by index arithmetic; each sum runs over the 26 offsets in this fixed order in float64.
+    # Only the unfilled probes are visited (a handful in most volumes); each sum runs over their
+    # neighbours in ascending index order in float64, so every run gives the same bits.
     while True:
         todo = np.nonzero(~filled)[0]
         if todo.size == 0:
             break
-        z, rest = np.divmod(todo, nx * ny)
-        y, x = np.divmod(rest, nx)
-        count = np.zeros(todo.size, dtype=np.int64)
-        sums = {k: np.zeros((todo.size, v.shape[1]), dtype=np.float64) for k, v in flat.items()}
-        for dz, dy, dx in offsets:
-            zz, yy, xx = z + dz, y + dy, x + dx
-            inside = (zz >= 0) & (zz < nz) & (yy >= 0) & (yy < ny) & (xx >= 0) & (xx < nx)
-            nb = np.where(inside, xx + nx * (yy + ny * zz), 0)
-            ok = inside & filled[nb]
-            count += ok
-            for k, v in flat.items():
-                sums[k] += np.where(ok[:, None], v[nb].astype(np.float64), 0.0)
-        grow = count > 0
-        if not grow.any():
-            break
-        for k, v in flat.items():
-            v[todo[grow]] = (sums[k][grow] / count[grow][:, None]).astype(v.dtype)
-        filled[todo[grow]] = True
-    return filled
-
-
-def _dilate_table(table: np.ndarray, filled: np.ndarray, fields: dict[str, np.ndarray]) -> np.ndarray:
-    """:func:`dilate` over a neighbour table ``[probe_count, K]`` (ascending indices, -1 padded)."""
-    filled = np.asarray(filled, dtype=bool).reshape(-1).copy()
-    flat = {k: v.reshape(filled.shape[0], -1) for k, v in fields.items()}
-    while True:
-        todo = np.nonzero(~filled)[0]
-        if todo.size == 0:
-            break
-        nb = table[todo]
+        nb = grid.neighbours(todo)  # [todo, K], -1 where there is none
         ok = (nb >= 0) & filled[np.maximum(nb, 0)]
         count = ok.sum(axis=1)
         grow = count > 0
@@ -405,7 +372,7 @@ def _dilate_table(table: np.ndarray, filled: np.ndarray, fields: dict[str, np.nd
             break
         for k, v in flat.items():
             sums = np.zeros((todo.size, v.shape[1]), dtype=np.float64)
-            for col in range(nb.shape[1]):  # a fixed order: the same float64 sums every run
+            for col in range(nb.shape[1]):
                 sums += np.where(ok[:, col, None], v[np.maximum(nb[:, col], 0)].astype(np.float64), 0.0)
             v[todo[grow]] = (sums[grow] / count[grow][:, None]).astype(v.dtype)
         filled[todo[grow]] = True

@@ -99,8 +99,20 @@ def _rotation(value) -> np.ndarray:
     return u @ vt
 
 
+class GridFrame:
+    """What both grids derive from their ``rotation [3, 3]`` (columns: the local axes in world coordinates)."""
+
+    @property
+    def is_rotated(self) -> bool:
+        return not np.allclose(self.rotation, np.eye(3), atol=1e-12)
+
+    def directions_to_local(self, dirs) -> np.ndarray:
+        """World directions ``[..., 3]`` in the volume's frame (``rotation.T @ w``)."""
+        return np.asarray(dirs, dtype=np.float64) @ self.rotation
+
+
 @dataclass(frozen=True, eq=False)
-class ProbeGrid:
+class ProbeGrid(GridFrame):
     """A regular ``nx x ny x nz`` lattice of probes (see the module docstring for the layout)."""
 
     origin: np.ndarray
@@ -204,9 +216,15 @@ class ProbeGrid:
         """Length of one cell's diagonal, metres."""
         return float(np.linalg.norm(self.spacing))
 
-    @property
-    def is_rotated(self) -> bool:
-        return not np.allclose(self.rotation, np.eye(3), atol=1e-12)
+    def neighbours(self, indices) -> np.ndarray:
+        """``[n, 26]`` the lattice neighbours of the probes ``indices [n]``, ascending (x fastest), -1 outside."""
+        nx, ny, nz = self.resolution
+        c = self.coords(indices)
+        offs = np.array([(dx, dy, dz) for dz in (-1, 0, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)
+                         if (dx, dy, dz) != (0, 0, 0)])
+        nb = c[:, None, :] + offs[None]
+        inside = np.all((nb >= 0) & (nb < np.array([nx, ny, nz])), axis=2)
+        return np.where(inside, self.index(nb[..., 0], nb[..., 1], nb[..., 2]), -1)
 
     def index(self, i, j, k) -> np.ndarray:
         """Flat probe index of lattice coordinates (x fastest)."""
@@ -230,10 +248,6 @@ class ProbeGrid:
         """Continuous lattice coordinates ``[..., 3]`` of world points (probe (i, j, k) at integers)."""
         p = np.asarray(points, dtype=np.float64)
         return ((p - self.origin) @ self.rotation) / self.spacing
-
-    def directions_to_local(self, dirs) -> np.ndarray:
-        """World directions ``[..., 3]`` in the volume's frame (``rotation.T @ w``)."""
-        return np.asarray(dirs, dtype=np.float64) @ self.rotation
 
     def describe(self) -> str:
         """One line: probes, resolution and spacing."""
