@@ -79,6 +79,12 @@ MAX_SURFACE_SAMPLES = 1 << 22
 CORNER_OFFSETS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], dtype=np.int64)
 
 
+def trilinear_weights(alpha) -> np.ndarray:
+    """Float64 trilinear weights ``[..., 8]`` of the corners (:data:`CORNER_OFFSETS`) at cell fractions ``[..., 3]``."""
+    a = np.asarray(alpha, dtype=np.float64)[..., None, :]
+    return np.prod(np.where(CORNER_OFFSETS == 1, a, 1.0 - a), axis=-1)
+
+
 def _check_optional_positive(name: str, value) -> float | None:
     if value is None:
         return None
@@ -182,14 +188,23 @@ def resolve_placement(scene_or_bounds, options: PlacementOptions | None = None, 
                    probe_density=None)
 
 
-def surface_area(scene) -> float:
-    """Total area of a scene's triangles, m^2 (0 for bounds or a sky)."""
+def _triangles(scene) -> np.ndarray:
+    """``[T, 3, 3]`` float64 world corners of a scene's triangles (none for bounds or a sky-only scene)."""
     positions = np.asarray(getattr(scene, "positions", np.zeros((0, 3))), dtype=np.float64)
     indices = np.asarray(getattr(scene, "indices", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    if indices.shape[0] == 0 or bool(getattr(scene, "metadata", {}).get("sky_only", False)):
-        return 0.0
-    t = positions[indices]
-    return float(0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+    if bool(getattr(scene, "metadata", {}).get("sky_only", False)):
+        indices = indices[:0]
+    return positions[indices]
+
+
+def _areas(tri: np.ndarray) -> np.ndarray:
+    """``[T]`` areas of triangles ``[T, 3, 3]``, m^2."""
+    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+
+
+def surface_area(scene) -> float:
+    """Total area of a scene's triangles, m^2 (0 for bounds or a sky)."""
+    return float(_areas(_triangles(scene)).sum())
 
 
 # --------------------------------------------------------------------------- levels and geometry
@@ -218,14 +233,11 @@ def _surface_area_grid(scene, rotation: np.ndarray, lo: np.ndarray, spacing: np.
     triangle no coarser than half a finest cell (so every cell a triangle crosses receives some), up to
     4096 steps an edge and :data:`MAX_SURFACE_SAMPLES` in all, past which the lattices coarsen."""
     area = np.zeros(tuple(int(v) for v in lattice[::-1]), dtype=np.float64)
-    positions = np.asarray(getattr(scene, "positions", np.zeros((0, 3))), dtype=np.float64)
-    indices = np.asarray(getattr(scene, "indices", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    if indices.shape[0] == 0 or bool(getattr(scene, "metadata", {}).get("sky_only", False)):
+    tri = _triangles(scene) @ rotation  # [T, 3, 3] in the grid's frame
+    if tri.shape[0] == 0:
         return area
-    tri = (positions @ rotation)[indices]  # [T, 3, 3] in the grid's frame
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    tri_area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-    longest = np.max(np.linalg.norm(np.stack([e1, e2, tri[:, 2] - tri[:, 1]], axis=1), axis=2), axis=1)
+    tri_area = _areas(tri)
+    longest = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
     step = 0.5 * float(spacing.min())
     k = np.clip(np.ceil(longest / step), 1, 1 << 12).astype(np.int64)
     while int(((k + 1) * (k + 2) // 2).sum()) > MAX_SURFACE_SAMPLES and k.max() > 1:
@@ -235,8 +247,9 @@ def _surface_area_grid(scene, rotation: np.ndarray, lo: np.ndarray, spacing: np.
         i, j = np.meshgrid(np.arange(kv + 1), np.arange(kv + 1), indexing="ij")
         keep = (i + j) <= kv
         u, v = (i[keep] / kv)[None, :, None], (j[keep] / kv)[None, :, None]  # [1, S, 1]
-        for lo_t in range(0, sel.size, max(1, (1 << 20) // u.shape[1])):
-            part = sel[lo_t:lo_t + max(1, (1 << 20) // u.shape[1])]
+        chunk = max(1, (1 << 20) // u.shape[1])  # triangles per pass: about a million samples
+        for lo_t in range(0, sel.size, chunk):
+            part = sel[lo_t:lo_t + chunk]
             t = tri[part]
             pts = t[:, None, 0] + u * (t[:, None, 1] - t[:, None, 0]) + v * (t[:, None, 2] - t[:, None, 0])
             cell = np.clip(np.floor((pts.reshape(-1, 3) - lo) / spacing), 0, lattice - 1).astype(np.int64)
@@ -520,7 +533,7 @@ class AdaptiveGrid(GridFrame):
     def _hanging(self) -> None:
         """Find the hanging probes and the trilinear weights of the coarser leaf corners they take."""
         key_sorted = self._key(self.probe_coords)  # sorted: probe_coords came from np.unique
-        rows, sources, weights, levels = [], [], [], []
+        rows, sources, weights = [], [], []
         taken = np.zeros(self.probe_count, dtype=bool)
         for leaf in np.lexsort((np.arange(self.leaf_count), self.leaf_level)) if self.seamless else ():
             level = int(self.leaf_level[leaf])
@@ -545,17 +558,14 @@ class AdaptiveGrid(GridFrame):
                 if taken[p]:
                     continue
                 taken[p] = True
-                alpha = r / size
-                w = np.prod(np.where(CORNER_OFFSETS == 1, alpha, 1.0 - alpha), axis=1)
                 rows.append(int(p))
                 sources.append(self.leaf_probes[leaf])
-                weights.append(w)
-                levels.append(level)
-        order = np.argsort(np.array(levels, dtype=np.int64), kind="stable")
-        self.hanging = np.array(rows, dtype=np.int64).reshape(-1)[order]
+                weights.append(trilinear_weights(r / size))
+        # leaves were visited coarsest first, so a hanging probe's sources are final before it is set
+        self.hanging = np.array(rows, dtype=np.int64).reshape(-1)
         """``[H]`` hanging probes, in the order :meth:`stitch` sets them (coarser constraints first)."""
-        self.hanging_sources = np.array(sources, dtype=np.int64).reshape(-1, 8)[order]
-        self.hanging_weights = np.array(weights, dtype=np.float64).reshape(-1, 8)[order]
+        self.hanging_sources = np.array(sources, dtype=np.int64).reshape(-1, 8)
+        self.hanging_weights = np.array(weights, dtype=np.float64).reshape(-1, 8)
 
     # -- layout ---------------------------------------------------------------------
 

@@ -33,7 +33,7 @@ import warp as wp
 from . import conventions as cv
 from ._arrays import (check_array, check_device_array, device_vec3_view as _device_vec3, is_warp_array, launch_split,
                       resolve_device)
-from .adaptive import AdaptiveGrid
+from .adaptive import CORNER_OFFSETS, AdaptiveGrid, trilinear_weights
 from .errors import InvalidArgumentError
 from .kernels import interpolate as kint
 from .volume import VISIBILITY_ORDER, ProbeState, ProbeVolume
@@ -140,8 +140,7 @@ class DeviceVolume:
         cres = np.maximum(res - 1, 1)
         c = np.arange(int(np.prod(cres)), dtype=np.int64)
         corner = np.stack([c % cres[0], (c // cres[0]) % cres[1], c // (cres[0] * cres[1])], axis=1)
-        offsets = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)])  # corner k's offset
-        coords = np.minimum(corner[:, None, :] + offsets[None], res - 1)  # [cells, 8, 3]
+        coords = np.minimum(corner[:, None, :] + CORNER_OFFSETS[None], res - 1)  # [cells, 8, 3]
         return coords[..., 0] + res[0] * (coords[..., 1] + res[1] * coords[..., 2])
 
     # Tables of the irradiance query (kernels.interpolate.irradiance_kernel), built on first use
@@ -509,8 +508,7 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
     idx, alpha = cell_corners_f64(grid, pb)
     positions = vol.positions()
     valid = vol.state != ProbeState.INVALID
-    offs = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)])  # [8, 3]
-    tri = np.prod(np.where(offs[None] == 1, alpha[:, None, :], 1.0 - alpha[:, None, :]), axis=2)
+    tri = trilinear_weights(alpha)
     shaped = backface or visibility
     if shaped:
         tri = np.maximum(tri, 1e-4)
@@ -555,14 +553,13 @@ def blend_weights_f64(volume, points, normals, *, view_dirs=None, normal_bias: f
 def cell_corners_f64(grid, points) -> tuple[np.ndarray, np.ndarray]:
     """The eight corner probes ``[N, 8]`` of the cell (uniform) or leaf (octree) around each world point
     ``[N, 3]`` and the point's fractions in it ``[N, 3]`` (clamped: points outside take the border's)."""
-    offs = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)])  # [8, 3]
     if isinstance(grid, AdaptiveGrid):
         leaf, alpha = grid.locate(grid.to_local(points))
         return grid.leaf_probes[leaf], alpha
     res = np.asarray(grid.resolution)
     g = np.clip(grid.world_to_grid(points), 0.0, res - 1)
     base = np.minimum(np.floor(g).astype(np.int64), np.maximum(res - 2, 0))
-    coords = np.minimum(base[:, None, :] + offs[None], res - 1)  # [N, 8, 3]
+    coords = np.minimum(base[:, None, :] + CORNER_OFFSETS[None], res - 1)  # [N, 8, 3]
     return coords[..., 0] + res[0] * (coords[..., 1] + res[1] * coords[..., 2]), g - base
 
 
