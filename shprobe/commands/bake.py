@@ -8,7 +8,6 @@ at sample points (:func:`shprobe.fit.fit`, default options) before it is written
 
 from __future__ import annotations
 
-import sys
 
 import time
 import warnings
@@ -103,11 +102,9 @@ def placed_grid(scene, args):
                                                         seamless=not args.seams))
     if adaptive_args or args.seams:
         raise InvalidArgumentError((adaptive_args or ["--seams"])[0], f"applies to --layout adaptive, not {layout}")
-    if args.spacing is not None:
-        return ProbeGrid.fit(scene, spacing=args.spacing, margin=args.margin, layout=layout)
-    if args.resolution is not None:
-        return ProbeGrid.fit(scene, resolution=tuple(args.resolution), margin=args.margin, layout=layout)
-    return ProbeGrid.fit(scene, margin=args.margin, layout=layout)  # the longest extent / 8
+    resolution = None if args.resolution is None else tuple(args.resolution)
+    # neither spacing nor resolution: the longest extent / 8
+    return ProbeGrid.fit(scene, spacing=args.spacing, resolution=resolution, margin=args.margin, layout=layout)
 
 
 def run(args) -> int:
@@ -117,11 +114,7 @@ def run(args) -> int:
     from shprobe.scenes import resolve
 
     device = resolve_device(args.device)  # a missing device fails before anything starts
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        scene = resolve(args.scene)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    scene = resolve(args.scene)  # its loader's warnings print as one line each (shprobe.cli)
     scene.require_light(args.scene, allow_dark=args.allow_dark)
     grid = placed_grid(scene, args)
     print(f"grid: {grid.describe()}")

@@ -157,11 +157,7 @@ def run(args) -> int:
     options = fit_options(args, args.seed)  # bad values fail before the progress bar
     cpu_thread_count(args.threads)
     volume = ProbeVolume.load(args.volume)  # a missing or foreign file fails here, naming it
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        scene = resolve(args.scene)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    scene = resolve(args.scene)  # its loader's warnings print as one line each (shprobe.cli)
     fitted = fit_with_bar(scene, volume, options, device=device, threads=args.threads,
                           label=scene.name or args.scene, progress=not args.no_progress)
     path = fitted.save(args.output)

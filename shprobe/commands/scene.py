@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
-import warnings
-
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("scene", help="inspect a scene (built-in name, mesh file or manifest)")
@@ -21,11 +17,7 @@ def register(subparsers) -> None:
 def _info(args) -> int:
     from shprobe.scenes import resolve
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        scene = resolve(args.scene)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    scene = resolve(args.scene)  # its loader's warnings print as one line each (shprobe.cli)
     print(scene.summary())
     print(f"fingerprint: {scene.fingerprint()}")
     return 0
