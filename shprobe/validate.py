@@ -597,12 +597,12 @@ def default_grid(scene, *, spacing: float | None = None, spacing_fraction: float
     return ProbeGrid.fit(scene, spacing=s, layout=layout)
 
 
-def uniform_baseline(scene, volume: ProbeVolume, query: "QueryPoints", e_ref, e_ref_se, s: "ValidateSettings",
-                     rays: int, bounces: int, device) -> dict:
+def uniform_baseline(scene, volume: ProbeVolume, query: "QueryPoints", e_ref, e_ref_se, e_probe,
+                     s: "ValidateSettings", rays: int, bounces: int, device) -> dict:
     """The uniform default grid (``shprobe bake --layout walls``: the longest extent / 8) baked like ``volume``
     and measured at the same points: ``{grid, probe_count, uniform, volume, median_ratio, probe_ratio}``,
     ``uniform`` and ``volume`` each ``{all, surface, free}`` luminance :class:`ErrorStats` (and ``leak``,
-    :func:`leak_study`'s, where the scene names rooms)."""
+    :func:`leak_study`'s, where the scene names rooms). ``e_probe [N, 3]``: ``volume``'s irradiance there."""
     from .query import irradiance
 
     grid = default_grid(scene, spacing_fraction=1.0 / UNIFORM_DEFAULT_PROBES_LONGEST_AXIS, layout=ProbeLayout.WALLS)
@@ -611,8 +611,9 @@ def uniform_baseline(scene, volume: ProbeVolume, query: "QueryPoints", e_ref, e_
     lum_r, lum_se = cv.luminance(e_ref), luminance_stderr(e_ref_se)
     out = {"grid": grid.describe(), "probe_count": grid.probe_count}
     pairs = _rooms(scene)
-    for name, v in (("uniform", uniform), ("volume", volume)):
-        lum_p = cv.luminance(np.asarray(irradiance(v, query.points, query.normals, device=device), np.float64))
+    e_uniform = np.asarray(irradiance(uniform, query.points, query.normals, device=device), np.float64)
+    for name, e in (("uniform", e_uniform), ("volume", e_probe)):  # e_probe: the volume's, already queried
+        lum_p = cv.luminance(e)
         out[name] = {kind: error_stats(lum_p[m], lum_r[m], lum_se[m], eps=s.eps, mean_ref=means[0])
                      for kind, m in (("all", np.ones(query.count, bool)), ("surface", query.on_surface),
                                      ("free", ~query.on_surface))}
@@ -1227,7 +1228,7 @@ def validate(
     baseline = None
     if s.compare_uniform and isinstance(volume.grid, AdaptiveGrid):
         say("uniform baseline")
-        baseline = uniform_baseline(scene, volume, query, e_ref, e_ref_se, s, base_rays, base_bounces, device)
+        baseline = uniform_baseline(scene, volume, query, e_ref, e_ref_se, e_probe, s, base_rays, base_bounces, device)
         lap("uniform_baseline")
     fit_study, fitted = None, None
     if s.fit:
