@@ -440,10 +440,8 @@ class PreparedScene:
             #: ``[M + 1]`` whether a material scatters (non-zero albedo) or emits.
             self.material_scatters = np.concatenate([albedo.max(axis=1) > 0.0, [False]])
             self.material_emits = np.concatenate([emission.max(axis=1) > 0.0, [False]])
-            #: ``(material, texture)`` of each textured material; ``[T, 3, 2]`` float64 corner uvs (None: untextured).
-            self.material_textures = [(k, m.texture) for k, m in enumerate(mats) if m.texture is not None]
-            self.textured = bool(self.material_textures)
-            self.uvs = np.asarray(scene.uvs, dtype=np.float64) if self.textured else None
+            #: whether any material has a texture (sampled at the hits, :meth:`texture_albedo`)
+            self.textured = any(m.texture is not None for m in mats)
             self.embree = rtcs.EmbreeScene()
             TriangleMesh(self.embree, np.ascontiguousarray(pos, dtype=np.float32), np.ascontiguousarray(idx, dtype=np.int32))
             # The first query commits (builds the BVH); do it here, not racing in the pool.
@@ -534,19 +532,10 @@ class _Tracer:
         np.copyto(tri, -1, where=miss)
         return tri, miss, r["tfar"], np.stack([r["u"], r["v"]])
 
-    def texture_albedo(self, weight: np.ndarray, tri: np.ndarray, mat: np.ndarray, bary: np.ndarray) -> None:
-        """Multiply ``weight [3, K]`` in place by the texture of each hit's material at its ``uv``.
-
-        ``tri, mat [K]`` are the hits' triangles and materials, ``bary [2, K]`` their barycentrics.
-        """
-        for k, texture in self.material_textures:
-            rows = np.flatnonzero(mat == k)
-            if rows.size == 0:
-                continue
-            c = self.uvs[tri[rows]]  # [R, 3, 2]
-            b1, b2 = bary[0, rows].astype(np.float64), bary[1, rows].astype(np.float64)
-            uv = c[:, 0] * (1.0 - b1 - b2)[:, None] + c[:, 1] * b1[:, None] + c[:, 2] * b2[:, None]
-            weight[:, rows] *= texture.sample(uv).T.astype(_F32)
+    def texture_albedo(self, weight: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> None:
+        """Multiply ``weight [3, K]`` in place by the texture at each hit (:meth:`shprobe.scene.Scene.texture_at`);
+        ``tri [K]`` are the hits' triangles, ``bary [2, K]`` their barycentrics."""
+        weight *= self.scene.texture_at(tri, bary.T).T.astype(_F32)
 
     def occluded(self, o32: np.ndarray, d32: np.ndarray, tmax: np.ndarray | None) -> np.ndarray:
         """Whether anything lies along each ``[N, 3]`` float32 ray before ``tmax`` (infinity when None) ``[N]`` bool."""
@@ -847,7 +836,7 @@ class _Tracer:
             ng *= flip
             weight = _gather(self.material_albedo, mat)
             if self.textured:
-                self.texture_albedo(weight, tri, mat, bary)
+                self.texture_albedo(weight, tri, bary)
             weight *= beta  # throughput times albedo
             origin = ng * _F32(self.offset)
             origin += x  # every ray leaving a Lambertian vertex leaves on the normal's side

@@ -649,18 +649,24 @@ class Scene:
         ``(1 - b1 - b2) p0 + b1 p1 + b2 p2`` (Embree's ``u, v``).
         """
         t = check_array("triangles", triangles, shape=(None,), dtype=np.int64)
+        return np.array([m.albedo_factor for m in self.materials])[self.material_ids[t]] * self.texture_at(t, barycentrics)
+
+    def texture_at(self, triangles, barycentrics) -> np.ndarray:
+        """The base-colour texture ``[N, 3]`` float64 at points on ``triangles [N]`` (1 where a material has
+        none): what the material's factor is multiplied by there. ``barycentrics [N, 2]`` as :meth:`albedo_at`."""
+        t = check_array("triangles", triangles, shape=(None,), dtype=np.int64)
         b = check_array("barycentrics", barycentrics, shape=(len(t), 2), dtype=np.float64)
         if t.size and (t.min() < 0 or t.max() >= self.triangle_count):
             raise InvalidArgumentError("triangles", f"must lie in [0, {self.triangle_count})")
         mids = self.material_ids[t]
-        out = np.array([m.albedo_factor for m in self.materials])[mids]
+        out = np.ones((t.size, 3))
         for k, m in enumerate(self.materials):
             rows = np.flatnonzero(mids == k)
             if m.texture is None or rows.size == 0:
                 continue
             c = self.uvs[t[rows]].astype(np.float64)  # [K, 3, 2]
             w = np.stack([1.0 - b[rows, 0] - b[rows, 1], b[rows, 0], b[rows, 1]], axis=1)
-            out[rows] *= m.texture.sample(np.einsum("kc,kcj->kj", w, c))
+            out[rows] = m.texture.sample(np.einsum("kc,kcj->kj", w, c))
         return out
 
     @property
