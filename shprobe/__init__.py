@@ -34,7 +34,7 @@ from . import query
 from .shade import GlossyModel, ShadeMode, shade
 from .validate import ValidateSettings, ValidationResult, validate
 from .fit import FitOptions, fit
-from .sampling import sample_points
+from .validation.points import sample_points
 from . import convert, encodings, export, glossy
 
 __all__ = [

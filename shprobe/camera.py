@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import InvalidArgumentError
 
-__all__ = ["Camera"]
+__all__ = ["Camera", "default_camera", "lit_and_dark_rooms"]
 
 
 @dataclass(frozen=True)
@@ -96,3 +96,65 @@ class Camera:
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         o = np.broadcast_to(np.asarray(self.eye, np.float64), d.shape).copy()
         return o, d
+
+
+def default_camera(scene, size=(160, 160)):
+    """A camera that shows ``scene``: the measured Cornell box view, a view from the dark room of
+    two rooms towards the doorway, else a view from outside the bounds (-z side, slightly above)."""
+    w, h = (int(size[0]), int(size[1]))
+    lo, hi = scene.bounds
+    name = getattr(scene, "name", "") or scene.metadata.get("builtin", "")
+    if name == "cornell_box":
+        return Camera(eye=(0.278, 0.273, -0.800), target=(0.278, 0.273, 0.0), fov_y=39.3, width=w, height=h)
+    # the two-room view; buildings keep the outside one
+    rooms = lit_and_dark_rooms(scene) if "room_a" in scene.metadata else []
+    if len(rooms) == 1:
+        (lit_lo, lit_hi), (dark_lo, dark_hi) = rooms[0]
+        # stand in the dark room's far corner, look at the wall it shares with the lit one
+        lit_c, dark_c = 0.5 * (lit_lo + lit_hi), 0.5 * (dark_lo + dark_hi)
+        axis = int(np.argmax(np.abs(lit_c - dark_c)))
+        eye = dark_c.copy()
+        eye[axis] = dark_c[axis] + 0.45 * (dark_c[axis] - lit_c[axis]) * (dark_hi[axis] - dark_lo[axis]) / max(
+            abs(dark_c[axis] - lit_c[axis]), 1e-9)
+        eye[1] = dark_lo[1] + 0.6 * (dark_hi[1] - dark_lo[1])
+        other = 2 if axis == 0 else 0
+        eye[other] = dark_lo[other] + 0.1 * (dark_hi[other] - dark_lo[other])
+        target = dark_c.copy()
+        target[axis] = dark_c[axis] - 0.5 * (dark_c[axis] - lit_c[axis])
+        target[1] = dark_lo[1] + 0.35 * (dark_hi[1] - dark_lo[1])
+        return Camera(eye=tuple(eye), target=tuple(target), fov_y=70.0, width=w, height=h)
+    if name == "furnace":
+        c = 0.5 * (lo + hi)
+        return Camera(eye=tuple(c), target=tuple(c - np.array([0.0, 0.0, 1.0])), fov_y=70.0, width=w, height=h)
+    c = 0.5 * (lo + hi)
+    ext = hi - lo
+    eye = np.array([c[0], c[1] + 0.35 * ext[1] + 0.15 * max(ext[0], ext[2]), lo[2] - 0.8 * max(ext[0], ext[1])])
+    return Camera(eye=tuple(eye), target=tuple(c), fov_y=50.0, width=w, height=h)
+
+
+def lit_and_dark_rooms(scene) -> list:
+    """``[(lit_lo, lit_hi), (dark_lo, dark_hi)]`` pairs of rooms a wall separates, from the scene's metadata:
+    a two-room scene's ``room_a``/``room_b`` (the lit one holds the emitters), or ``leak_pairs`` naming
+    boxes of ``rooms`` (as the atrium's). Empty when the scene names none."""
+    meta = scene.metadata
+    box = lambda v: tuple(np.asarray(x, np.float64) for x in v)  # noqa: E731
+    if "leak_pairs" in meta and isinstance(meta.get("rooms"), dict):
+        rooms = meta["rooms"]
+        return [(box(rooms[p["lit"]]), box(rooms[p["dark"]])) for p in meta["leak_pairs"]
+                if p.get("lit") in rooms and p.get("dark") in rooms]
+    if "room_a" not in meta or "room_b" not in meta:
+        return []
+    a, b = box(meta["room_a"]), box(meta["room_b"])
+    em = scene.emitters
+    if len(em.triangles) == 0:
+        return []
+    pos = scene.positions.astype(np.float64)[scene.indices[np.asarray(em.triangles)]].mean(axis=(0, 1))
+
+    def inside(r) -> bool:
+        return bool(np.all(pos >= r[0]) and np.all(pos <= r[1]))
+
+    if inside(a) and not inside(b):
+        return [(a, b)]
+    if inside(b) and not inside(a):
+        return [(b, a)]
+    return []

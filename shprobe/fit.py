@@ -14,7 +14,7 @@ Irradiance Fields", JCGT 8(2), 2019) as the model.
 
 Samples and rows
 ----------------
-``S = samples_per_probe x (valid probes)`` points from :func:`shprobe.validate.sample_points`
+``S = samples_per_probe x (valid probes)`` points from :func:`shprobe.validation.points.query_points`
 (area-weighted on non-emissive surfaces, just off the surface, and ``free_fraction`` uniform in
 free space; inside the scene's bounds and at most a cell outside the lattice), on seed streams of
 their own. The bake's own Warp kernels (:class:`shprobe.bake._Baker`, ``rays_per_sample`` rays,
@@ -180,7 +180,8 @@ from .kernels import fit as kfit
 from .kernels import interpolate as kint
 from .query import default_biases, upload
 from .sh import cosine_lobe_factors, eval_basis_f64, fibonacci_sphere
-from .validate import sample_points, volume_scene_mismatch
+from .validation.points import query_points
+from .volume import volume_scene_mismatch
 from .volume import ProbeVolume, encode_volume
 
 __all__ = ["FitOptions", "FitWarning", "FitProgress", "FitSamples", "FitRows", "FitProblem", "SolveInfo", "fit",
@@ -421,7 +422,7 @@ def trace_samples(scene, volume: ProbeVolume, options: FitOptions, *, device="cp
     report("points", 0.0, 1.0)
     bounds, free_fraction = _sample_region(scene, volume, options)
     try:
-        query = sample_points(scene, count, seed=_stream_seed(options.seed, POINT_STREAM),
+        query = query_points(scene, count, seed=_stream_seed(options.seed, POINT_STREAM),
                               free_fraction=free_fraction, bounds=bounds)
     except InvalidArgumentError as exc:
         raise FitError("samples", f"cannot place {count} sample points: {exc.argument}: {exc.problem}") from None

@@ -20,11 +20,11 @@ import warp as wp
 
 from . import query as q
 from ._arrays import as_enum, launch_split, resolve_device
-from .camera import Camera
+from .camera import Camera, default_camera
 from .errors import InvalidArgumentError
 from .kernels import render as krender
 from .shade import GlossyModel, glossy_variant, shade_tables
-from .volume import ProbeVolume
+from .volume import ProbeVolume, volume_scene_mismatch
 
 __all__ = ["RenderMode", "render", "add_volume_arguments", "run_volume_render", "camera_from_args", "camera_text",
            "check_volume_scene", "TONEMAPS", "DEFAULT_SIZE"]
@@ -114,8 +114,6 @@ def render(
         raise InvalidArgumentError("supersample", f"must be an integer in 1..16, got {supersample!r}")
     dev = resolve_device(device)
     host_vol = q._host_volume(volume)
-    from .validate import volume_scene_mismatch
-
     mismatch = volume_scene_mismatch(host_vol, scene)
     if mismatch is not None:
         raise InvalidArgumentError("volume", f"{mismatch}; render it in the scene it was baked from")
@@ -217,14 +215,12 @@ def camera_from_args(args, scene) -> tuple[Camera, bool]:
     """The camera of a ``shprobe render`` command and whether it is the default one.
 
     ``--camera EYE TARGET FOV`` (with ``--up``) when given, else the scene's default view
-    (:func:`shprobe.validate.default_camera`: the measured Cornell box view, the dark room of
+    (:func:`shprobe.camera.default_camera`: the measured Cornell box view, the dark room of
     two rooms, else a view from outside the bounds). ``--size`` defaults to :data:`DEFAULT_SIZE`.
     """
     size = tuple(getattr(args, "size", None) or DEFAULT_SIZE)
     c = getattr(args, "camera", None)
     if c is None:
-        from .validate import default_camera
-
         return default_camera(scene, size), True
     return Camera(eye=tuple(c[0:3]), target=tuple(c[3:6]), up=tuple(getattr(args, "up", (0.0, 1.0, 0.0))),
                   fov_y=c[6], width=size[0], height=size[1]), False
@@ -239,8 +235,6 @@ def camera_text(camera: Camera) -> str:
 def check_volume_scene(volume: ProbeVolume, scene, volume_path, scene_name) -> None:
     """Refuse, naming the file, a volume baked for another scene than ``scene`` (as ``shprobe validate`` does)."""
     from .errors import VolumeFormatError
-    from .validate import volume_scene_mismatch
-
     if volume_scene_mismatch(volume, scene) is not None:
         raise VolumeFormatError(
             volume_path, f"was baked for another scene than {scene_name} (scene fingerprints differ); "

@@ -1,8 +1,6 @@
-"""Monte Carlo sampling and microfacet BRDF math, float64 numpy, and seeded points in a scene.
+"""Monte Carlo sampling and microfacet BRDF math, float64 numpy, with no scene knowledge.
 
-:func:`sample_points` draws query points of a scene (on its surfaces and in free space) for
-irradiance queries, shading and comparisons with the reference; everything else here has no
-scene knowledge.
+Seeded points in a scene are drawn by :mod:`shprobe.validation.points`.
 
 Every sampler maps uniforms ``u`` in [0, 1) to directions and returns the solid-angle pdf
 of what it produced. Local frames put the normal on **+z** (the world frame of
@@ -28,14 +26,9 @@ Microfacet conventions (isotropic GGX / Trowbridge-Reitz):
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
 
 __all__ = [
-    "SamplePoints",
-    "sample_points",
     "orthonormal_basis",
     "to_local",
     "to_world",
@@ -239,78 +232,3 @@ def power_heuristic(pdf_a: np.ndarray, pdf_b: np.ndarray) -> np.ndarray:
     b2 = np.asarray(pdf_b, dtype=np.float64) ** 2
     s = a2 + b2
     return np.where(s > 0.0, a2 / np.where(s > 0.0, s, 1.0), 0.0)
-
-
-# --------------------------------------------------------------------------- points in a scene
-
-
-@dataclass(frozen=True)
-class SamplePoints:
-    """Seeded points of a scene (:func:`sample_points`), each with a unit normal."""
-
-    points: np.ndarray
-    """``[N, 3]`` float64 world positions, metres."""
-    normals: np.ndarray
-    """``[N, 3]`` float64 unit normals: the surface's front-face normal for surface points, a
-    random direction for free-space points."""
-    on_surface: np.ndarray
-    """``[N]`` bool: True for a point on a surface (just off it along the normal), False in free space."""
-    surface_distance: np.ndarray
-    """``[N]`` float64 distance to the nearest surface, metres (estimated from 64 rays for
-    free-space points; the offset off the surface for surface points)."""
-
-    @property
-    def count(self) -> int:
-        return int(self.points.shape[0])
-
-    def __len__(self) -> int:
-        return self.count
-
-
-def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.25,
-                  surface_offset: float = 1e-3, volume=None, probe_clearance: float = 0.1) -> SamplePoints:
-    """``count`` seeded points of ``scene`` with normals: where to query, shade or validate a volume.
-
-    ``scene``: a :class:`~shprobe.scene.Scene` or a built-in scene name or scene file.
-    ``round(free_fraction * count)`` points lie uniformly in free space inside the scene's
-    bounds with random unit normals, kept clear of every surface; the rest are area-weighted on
-    the non-emissive triangles, on their front side, ``surface_offset`` x the scene diagonal off
-    the surface along its normal. Points inside closed geometry are redrawn. With ``volume`` (a
-    :class:`~shprobe.volume.ProbeVolume`), points within ``probe_clearance`` x its smallest
-    spacing of a probe are redrawn too, so no point sits where the volume stores its data.
-    The same arguments give the same points (``seed``). These are the points
-    :func:`shprobe.validate.validate` measures at. Raises
-    :class:`~shprobe.errors.InvalidArgumentError` for a bad argument and when the scene leaves
-    too little room for ``count`` points.
-    """
-    from .errors import InvalidArgumentError
-    from .scene import Scene
-    from .validate import sample_points as _validate_sample_points
-
-    if isinstance(scene, str) or hasattr(scene, "__fspath__"):
-        from .scenes import resolve
-
-        scene = resolve(scene)
-    if not isinstance(scene, Scene):
-        raise InvalidArgumentError("scene", f"must be a shprobe Scene or a scene name/path, got {type(scene).__name__}")
-    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-        raise InvalidArgumentError("count", f"must be a positive integer, got {count!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InvalidArgumentError("seed", f"must be a non-negative integer, got {seed!r}")
-    for name, value, lo, hi in (("free_fraction", free_fraction, 0.0, 1.0),
-                                ("surface_offset", surface_offset, 0.0, 0.1),
-                                ("probe_clearance", probe_clearance, 0.0, 0.5)):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                or not (math.isfinite(float(value)) and lo <= float(value) <= hi):
-            raise InvalidArgumentError(name, f"must be a number in [{lo:g}, {hi:g}], got {value!r}")
-    if volume is not None:
-        from .volume import ProbeVolume
-
-        if not isinstance(volume, ProbeVolume):
-            raise InvalidArgumentError("volume", f"must be a ProbeVolume or None, got {type(volume).__name__}")
-    q = _validate_sample_points(scene, int(count), seed=int(seed), free_fraction=float(free_fraction),
-                                surface_offset=float(surface_offset), volume=volume,
-                                probe_clearance=float(probe_clearance))
-    return SamplePoints(points=np.asarray(q.points, dtype=np.float64), normals=np.asarray(q.normals, dtype=np.float64),
-                        on_surface=np.asarray(q.on_surface, dtype=bool),
-                        surface_distance=np.asarray(q.surface_distance, dtype=np.float64))

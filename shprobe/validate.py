@@ -58,7 +58,6 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from . import conventions as cv
 from .errors import InvalidArgumentError
@@ -69,6 +68,11 @@ from . import reference
 from .scene import orthonormal_frame
 from .sh import WindowKind, window_factors
 from .shade import GlossyModel, shade
+from .camera import default_camera, lit_and_dark_rooms
+from .validation.points import QueryPoints, _check_positive_int, nearest_surface_distance, query_points
+from .volume import scene_name as _scene_name, volume_scene_mismatch
+
+sample_points = query_points
 
 __all__ = [
     "ValidateSettings",
@@ -97,12 +101,6 @@ __all__ = [
 GLOSSY_F0 = (0.9, 0.9, 0.9)
 #: Edges of the distance-to-surface bins, in units of the smallest probe spacing.
 DISTANCE_BINS = (0.0, 0.1, 0.25, 0.5, 1.0, math.inf)
-#: Rays of the inside-geometry test of candidate points.
-INSIDE_TEST_RAYS = 32
-#: A candidate point is inside geometry above this back-face fraction (the bake's own threshold).
-INSIDE_THRESHOLD = 0.25
-#: Rays of the distance-to-surface estimate of free-space points.
-DISTANCE_RAYS = 64
 
 
 # --------------------------------------------------------------------------- settings
@@ -112,13 +110,6 @@ DISTANCE_RAYS = 64
 ADAPTIVE = "adaptive"
 LAYOUTS = (ADAPTIVE,) + tuple(m.value for m in ProbeLayout)
 
-
-def _check_positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise InvalidArgumentError(name, f"must be a positive integer, got {value!r}")
-    if value < 1:
-        raise InvalidArgumentError(name, f"must be a positive integer, got {value}")
-    return int(value)
 
 
 @dataclass(frozen=True)
@@ -392,198 +383,6 @@ def _means(ref: np.ndarray) -> list[float]:
     return [float(cv.luminance(r).mean()), *(float(v) for v in r.mean(axis=0))]
 
 
-# --------------------------------------------------------------------------- geometry helpers
-
-
-def _prepared(scene):
-    from . import reference
-
-    return reference.prepare(scene)
-
-
-def _first_hits(prepared, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest hits ``(triangle [N] (-1: miss), distance [N])`` of rays on the Embree scene."""
-    n = origins.shape[0]
-    if prepared.embree is None or n == 0:
-        return np.full(n, -1, np.int64), np.full(n, np.inf)
-    r = prepared.embree.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
-                            output=1)
-    tri = np.asarray(r["primID"], dtype=np.int64)
-    miss = np.asarray(r["geomID"]) < 0
-    tri[miss] = -1
-    t = np.asarray(r["tfar"], dtype=np.float64)
-    t[miss] = np.inf
-    return tri, t
-
-
-def _sphere_dirs(count: int, rng: np.random.Generator) -> np.ndarray:
-    """A spherical Fibonacci set of ``count`` directions, randomly rotated."""
-    from .sh import fibonacci_sphere
-
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    return np.asarray(fibonacci_sphere(count), dtype=np.float64) @ q.T
-
-
-def _inside_fraction(prepared, points: np.ndarray, rng: np.random.Generator, rays: int = INSIDE_TEST_RAYS) -> np.ndarray:
-    """Share ``[N]`` of ``rays`` rays from each point whose first hit is a back face."""
-    if points.shape[0] == 0:
-        return np.zeros(0)
-    d = _sphere_dirs(rays, rng)
-    o = np.repeat(points, rays, axis=0)
-    dd = np.tile(d, (points.shape[0], 1))
-    tri, _ = _first_hits(prepared, o, dd)
-    hit = tri >= 0
-    back = np.zeros(tri.shape, bool)
-    back[hit] = np.einsum("ij,ij->i", prepared.normal[tri[hit]], dd[hit]) > 0.0
-    return back.reshape(-1, rays).mean(axis=1)
-
-
-def nearest_surface_distance(prepared, points, *, rays: int = DISTANCE_RAYS, seed: int = 0) -> np.ndarray:
-    """Distance ``[N]`` from each point to the nearest surface, estimated as the shortest of ``rays``
-    ray hits (an upper bound within ``1/cos`` of the angular gap between the rays; inf where all miss)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if p.shape[0] == 0:
-        return np.zeros(0)
-    d = _sphere_dirs(rays, np.random.default_rng(seed))
-    out = np.empty(p.shape[0])
-    step = max(1, (1 << 18) // rays)
-    for lo in range(0, p.shape[0], step):
-        chunk = p[lo:lo + step]
-        _, t = _first_hits(prepared, np.repeat(chunk, rays, axis=0), np.tile(d, (chunk.shape[0], 1)))
-        out[lo:lo + step] = t.reshape(-1, rays).min(axis=1)
-    return out
-
-
-def _nearest_probe_distance(volume: ProbeVolume, points: np.ndarray) -> np.ndarray:
-    """Distance ``[N]`` to the nearest probe (baked positions; on a uniform grid among the 27 lattice neighbours)."""
-    grid = volume.grid
-    if isinstance(grid, AdaptiveGrid):
-        return cKDTree(volume.positions()).query(points)[0] if points.shape[0] else np.zeros(0)
-    res = np.asarray(grid.resolution)
-    positions = volume.positions()
-    centre = np.clip(np.rint(grid.world_to_grid(points)).astype(np.int64), 0, res - 1)
-    best = np.full(points.shape[0], np.inf)
-    for dz in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                c = np.clip(centre + np.array([dx, dy, dz]), 0, res - 1)
-                idx = grid.index(c[:, 0], c[:, 1], c[:, 2])
-                best = np.minimum(best, np.linalg.norm(positions[idx] - points, axis=1))
-    return best
-
-
-@dataclass
-class QueryPoints:
-    """Query points ``[N, 3]``, unit normals ``[N, 3]``, whether on a surface ``[N]`` and distance to it ``[N]``."""
-
-    points: np.ndarray
-    normals: np.ndarray
-    on_surface: np.ndarray
-    surface_distance: np.ndarray
-
-    @property
-    def count(self) -> int:
-        return int(self.points.shape[0])
-
-    def subset(self, mask) -> "QueryPoints":
-        return QueryPoints(self.points[mask], self.normals[mask], self.on_surface[mask], self.surface_distance[mask])
-
-
-def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.25, surface_offset: float = 1e-3,
-                  volume: ProbeVolume | None = None, probe_clearance: float = 0.1, bounds=None,
-                  prepared=None) -> QueryPoints:
-    """``count`` seeded query points of ``scene`` (see the module docstring).
-
-    ``free_fraction`` of them in free space (uniform in ``bounds``, default the scene's, with
-    random unit normals, at least ``surface_offset`` x the scene diagonal, and ten times the reference's
-    ray offset, from every surface), the rest area-weighted on non-emissive triangles, on the front side,
-    ``surface_offset`` x the scene diagonal off the surface. Points inside geometry, outside
-    ``bounds`` or within ``probe_clearance`` x the smallest spacing of a probe of ``volume`` are
-    redrawn. Raises :class:`InvalidArgumentError` when too few can be found.
-    """
-    count = _check_positive_int("points", count)
-    for name, value in (("free_fraction", free_fraction), ("surface_offset", surface_offset),
-                        ("probe_clearance", probe_clearance)):
-        if not (isinstance(value, (int, float, np.floating)) and 0.0 <= float(value) <= 1.0):
-            raise InvalidArgumentError(name, f"must be a number in [0, 1], got {value!r}")
-    rng = np.random.default_rng(seed)
-    prepared = prepared if prepared is not None else _prepared(scene)
-    s_lo, s_hi = scene.bounds
-    lo, hi = (s_lo, s_hi) if bounds is None else (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
-    diag = float(np.linalg.norm(s_hi - s_lo))
-    offset = float(surface_offset) * diag
-    clearance = 0.0 if volume is None else float(probe_clearance) * float(np.min(volume.grid.spacing))
-    n_free = int(round(count * float(free_fraction)))
-    n_surf = count - n_free
-
-    tri_pos = scene.positions.astype(np.float64)[scene.indices]  # [T, 3, 3]
-    area = 0.5 * np.linalg.norm(np.cross(tri_pos[:, 1] - tri_pos[:, 0], tri_pos[:, 2] - tri_pos[:, 0]), axis=1)
-    emissive = np.any(scene.triangle_emission > 0.0, axis=1)
-    # emitters are skipped (their light is the emission, not the probes'), unless nothing else exists
-    weight = np.where(emissive, 0.0, area) if not emissive.all() else area.copy()
-    if bounds is not None:
-        cent = tri_pos.mean(axis=1)
-        weight = np.where(np.all((cent >= lo) & (cent <= hi), axis=1), weight, 0.0)
-    tri_normals = scene.triangle_normals
-
-    # Free points keep clear of surfaces: the reference moves ray origins along the normal by its own
-    # offset, which would carry a point closer than that through the wall it faces.
-    from .reference import OFFSET_SCALE
-
-    free_clearance = max(offset, 10.0 * OFFSET_SCALE * max(diag, float(np.abs(np.concatenate([s_lo, s_hi])).max())))
-
-    def keep(p: np.ndarray, free: bool) -> np.ndarray:
-        ok = np.all((p >= lo - offset) & (p <= hi + offset), axis=1)
-        if clearance > 0.0 and ok.any():
-            ok[ok] = _nearest_probe_distance(volume, p[ok]) >= clearance
-        if ok.any():
-            ok[ok] = _inside_fraction(prepared, p[ok], rng) <= INSIDE_THRESHOLD
-        if free and ok.any():
-            ok[ok] = nearest_surface_distance(prepared, p[ok], seed=seed + 1) >= free_clearance
-        return ok
-
-    def draw(n: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
-        pts, nrm, have = [], [], 0
-        for _ in range(64):
-            if have >= n:
-                break
-            m = max(64, 2 * (n - have))
-            if kind == "surface":
-                t = rng.choice(weight.size, size=m, p=weight / weight.sum())
-                u = rng.uniform(size=(m, 2))
-                su = np.sqrt(u[:, 0])
-                b0, b1 = 1.0 - su, su * (1.0 - u[:, 1])
-                v = tri_pos[t]
-                nn = tri_normals[t]
-                p = b0[:, None] * v[:, 0] + b1[:, None] * v[:, 1] + (1.0 - b0 - b1)[:, None] * v[:, 2] + offset * nn
-            else:
-                p = lo + (hi - lo) * rng.uniform(size=(m, 3))
-                nn = rng.normal(size=(m, 3))
-                nn /= np.linalg.norm(nn, axis=1, keepdims=True)
-            ok = keep(p, kind == "free")
-            pts.append(p[ok])
-            nrm.append(nn[ok])
-            have += int(ok.sum())
-        if have < n:
-            raise InvalidArgumentError("points", f"found only {have} of {n} {kind} points clear of geometry and probes")
-        return np.concatenate(pts)[:n], np.concatenate(nrm)[:n]
-
-    parts = []
-    if n_surf:
-        if not weight.sum() > 0.0:
-            raise InvalidArgumentError("scene", "has no surface inside the bounds to place query points on")
-        parts.append(draw(n_surf, "surface") + (np.ones(n_surf, bool),))
-    if n_free:
-        parts.append(draw(n_free, "free") + (np.zeros(n_free, bool),))
-    points = np.concatenate([p[0] for p in parts])
-    normals = np.concatenate([p[1] for p in parts])
-    on_surface = np.concatenate([p[2] for p in parts])
-    dist = np.full(points.shape[0], offset)
-    if (~on_surface).any():
-        dist[~on_surface] = nearest_surface_distance(prepared, points[~on_surface], seed=seed + 1)
-    return QueryPoints(points, normals, on_surface, dist)
-
-
 # --------------------------------------------------------------------------- volume helpers
 
 
@@ -625,7 +424,7 @@ def uniform_baseline(scene, volume: ProbeVolume, query: "QueryPoints", e_ref, e_
     means = _means(e_ref)
     lum_r, lum_se = cv.luminance(e_ref), luminance_stderr(e_ref_se)
     out = {"grid": grid.describe(), "probe_count": grid.probe_count}
-    pairs = _rooms(scene)
+    pairs = lit_and_dark_rooms(scene)
     e_uniform = np.asarray(irradiance(uniform, query.points, query.normals, device=device), np.float64)
     for name, e in (("uniform", e_uniform), ("volume", e_probe)):  # e_probe: the volume's, already queried
         lum_p = cv.luminance(e)
@@ -702,69 +501,6 @@ def _cage_states(volume: ProbeVolume, points, normals) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- cameras
-
-
-def default_camera(scene, size=(160, 160)):
-    """A camera that shows ``scene``: the measured Cornell box view, a view from the dark room of
-    two rooms towards the doorway, else a view from outside the bounds (-z side, slightly above)."""
-    from .camera import Camera
-
-    w, h = (int(size[0]), int(size[1]))
-    lo, hi = scene.bounds
-    name = getattr(scene, "name", "") or scene.metadata.get("builtin", "")
-    if name == "cornell_box":
-        return Camera(eye=(0.278, 0.273, -0.800), target=(0.278, 0.273, 0.0), fov_y=39.3, width=w, height=h)
-    rooms = _rooms(scene) if "room_a" in scene.metadata else []  # the two-room view; buildings keep the outside one
-    if len(rooms) == 1:
-        (lit_lo, lit_hi), (dark_lo, dark_hi) = rooms[0]
-        # stand in the dark room's far corner, look at the wall it shares with the lit one
-        lit_c, dark_c = 0.5 * (lit_lo + lit_hi), 0.5 * (dark_lo + dark_hi)
-        axis = int(np.argmax(np.abs(lit_c - dark_c)))
-        eye = dark_c.copy()
-        eye[axis] = dark_c[axis] + 0.45 * (dark_c[axis] - lit_c[axis]) * (dark_hi[axis] - dark_lo[axis]) / max(
-            abs(dark_c[axis] - lit_c[axis]), 1e-9)
-        eye[1] = dark_lo[1] + 0.6 * (dark_hi[1] - dark_lo[1])
-        other = 2 if axis == 0 else 0
-        eye[other] = dark_lo[other] + 0.1 * (dark_hi[other] - dark_lo[other])
-        target = dark_c.copy()
-        target[axis] = dark_c[axis] - 0.5 * (dark_c[axis] - lit_c[axis])
-        target[1] = dark_lo[1] + 0.35 * (dark_hi[1] - dark_lo[1])
-        return Camera(eye=tuple(eye), target=tuple(target), fov_y=70.0, width=w, height=h)
-    if name == "furnace":
-        c = 0.5 * (lo + hi)
-        return Camera(eye=tuple(c), target=tuple(c - np.array([0.0, 0.0, 1.0])), fov_y=70.0, width=w, height=h)
-    c = 0.5 * (lo + hi)
-    ext = hi - lo
-    eye = np.array([c[0], c[1] + 0.35 * ext[1] + 0.15 * max(ext[0], ext[2]), lo[2] - 0.8 * max(ext[0], ext[1])])
-    return Camera(eye=tuple(eye), target=tuple(c), fov_y=50.0, width=w, height=h)
-
-
-def _rooms(scene) -> list:
-    """``[(lit_lo, lit_hi), (dark_lo, dark_hi)]`` pairs of rooms a wall separates, from the scene's metadata:
-    a two-room scene's ``room_a``/``room_b`` (the lit one holds the emitters), or ``leak_pairs`` naming
-    boxes of ``rooms`` (as the atrium's). Empty when the scene names none."""
-    meta = scene.metadata
-    box = lambda v: tuple(np.asarray(x, np.float64) for x in v)  # noqa: E731
-    if "leak_pairs" in meta and isinstance(meta.get("rooms"), dict):
-        rooms = meta["rooms"]
-        return [(box(rooms[p["lit"]]), box(rooms[p["dark"]])) for p in meta["leak_pairs"]
-                if p.get("lit") in rooms and p.get("dark") in rooms]
-    if "room_a" not in meta or "room_b" not in meta:
-        return []
-    a, b = box(meta["room_a"]), box(meta["room_b"])
-    em = scene.emitters
-    if len(em.triangles) == 0:
-        return []
-    pos = scene.positions.astype(np.float64)[scene.indices[np.asarray(em.triangles)]].mean(axis=(0, 1))
-
-    def inside(r) -> bool:
-        return bool(np.all(pos >= r[0]) and np.all(pos <= r[1]))
-
-    if inside(a) and not inside(b):
-        return [(a, b)]
-    if inside(b) and not inside(a):
-        return [(b, a)]
-    return []
 
 
 def leak_study(points: np.ndarray, lum_p: np.ndarray, lum_r: np.ndarray, lum_se: np.ndarray, pairs: list,
@@ -1173,23 +909,6 @@ def _volume_summary(volume: ProbeVolume) -> dict:
     }
 
 
-def _scene_name(scene) -> str:
-    return getattr(scene, "name", "") or scene.metadata.get("builtin", "") or "(unnamed)"
-
-
-def volume_scene_mismatch(volume: ProbeVolume, scene, fingerprint: str | None = None) -> str | None:
-    """Why ``volume`` was not baked for ``scene`` (the scene fingerprints differ), else None.
-
-    ``fingerprint``: the scene's, when already computed. A volume recording no fingerprint is
-    taken to belong to the scene (:func:`validate` warns about it).
-    """
-    fingerprint = scene.fingerprint() if fingerprint is None else fingerprint
-    if volume.scene_fingerprint and volume.scene_fingerprint != fingerprint:
-        return (f"was baked for another scene (fingerprint {volume.scene_fingerprint[:12]}..., "
-                f"scene {_scene_name(scene)} has {fingerprint[:12]}...)")
-    return None
-
-
 def validate(
     scene,
     *,
@@ -1359,7 +1078,7 @@ def validate(
     )
 
     leak = None
-    pairs = _rooms(scene)
+    pairs = lit_and_dark_rooms(scene)
     if pairs:
         leak = leak_study(query.points, lum_p, lum_r, lum_se, pairs, lum_stats)
         if leak is None:

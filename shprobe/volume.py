@@ -69,7 +69,7 @@ from .encodings import (CapOptions, EncodeOptions, Encoding, EncodingKind, Radia
                         encode_sh_caps, param_count, source_order)
 from .grid import ProbeGrid
 
-__all__ = ["ProbeState", "ProbeVolume", "VolumeEncodeOptions", "encode_volume", "encoding_min_order", "VOLUME_CAPS",
+__all__ = ["ProbeState", "ProbeVolume", "volume_scene_mismatch", "scene_name", "VolumeEncodeOptions", "encode_volume", "encoding_min_order", "VOLUME_CAPS",
            "FORMAT_NAME", "FORMAT_VERSION", "VISIBILITY_ORDER"]
 
 FORMAT_NAME = "shprobe.probe_volume"
@@ -536,3 +536,20 @@ def fingerprint_arrays(parts: list[Any]) -> str:
             h.update(json.dumps(part, sort_keys=True, default=str).encode())
         h.update(b"|")
     return h.hexdigest()
+
+
+def scene_name(scene) -> str:
+    return getattr(scene, "name", "") or scene.metadata.get("builtin", "") or "(unnamed)"
+
+
+def volume_scene_mismatch(volume: ProbeVolume, scene, fingerprint: str | None = None) -> str | None:
+    """Why ``volume`` was not baked for ``scene`` (the scene fingerprints differ), else None.
+
+    ``fingerprint``: the scene's, when already computed. A volume recording no fingerprint is
+    taken to belong to the scene (:func:`shprobe.validate` warns about it).
+    """
+    fingerprint = scene.fingerprint() if fingerprint is None else fingerprint
+    if volume.scene_fingerprint and volume.scene_fingerprint != fingerprint:
+        return (f"was baked for another scene (fingerprint {volume.scene_fingerprint[:12]}..., "
+                f"scene {scene_name(scene)} has {fingerprint[:12]}...)")
+    return None

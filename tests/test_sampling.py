@@ -176,11 +176,11 @@ def test_power_heuristic():
 
 def test_sample_points_in_the_cornell_box():
     import shprobe
-    from shprobe.validate import sample_points as validate_points
+    from shprobe.validation.points import SamplePoints, query_points as validate_points
 
     scene = shprobe.scenes.load("cornell_box")
     pts = shprobe.sample_points(scene, 120, seed=4, free_fraction=0.25)
-    assert isinstance(pts, smp.SamplePoints) and len(pts) == pts.count == 120
+    assert isinstance(pts, SamplePoints) and len(pts) == pts.count == 120
     assert pts.points.shape == (120, 3) and pts.normals.shape == (120, 3) and pts.on_surface.dtype == bool
     np.testing.assert_allclose(np.linalg.norm(pts.normals, axis=1), 1.0, rtol=1e-12)
     assert int(pts.on_surface.sum()) == 90  # round(0.25 * 120) in free space

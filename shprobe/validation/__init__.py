@@ -1,0 +1,1 @@
+"""In-scene validation of a probe volume against the Embree reference."""
