@@ -11,23 +11,17 @@ on the CPU with every core (and on CUDA with ``--device cuda``). The record's
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 import warnings
 
-from shprobe import ProbeGrid, bake, fit
+from shprobe import ProbeGrid, fit
 from shprobe._arrays import resolve_device
-from shprobe._io import atomic_path
+from shprobe.bake import BakeRuntime, BakeSettings, bake
 from shprobe.fit import FitWarning
-from shprobe.scenes import load
-from shprobe.validate import default_grid
+from shprobe.validation import default_grid
 
-try:
-    from ._common import median_time
-except ImportError:  # pragma: no cover - run as a script
-    from _common import median_time
+from ._common import load_scene, median_time, standalone_main
 
 SCENES = ("cornell_box", "two_rooms")
 
@@ -39,16 +33,18 @@ def _grid(scene, quick: bool) -> ProbeGrid:
 def run(*, quick: bool = False, device: str = "cpu", threads=None, repeats=None, scenes=SCENES) -> list[dict]:
     """Records ``{"benchmark": "fit", "scene", "impl", "threads", "seconds", "bake_seconds", "ratio_vs_bake"}``."""
     repeats = repeats or (1 if quick else 3)
-    settings = dict(rays_per_probe=64, bounces=2) if quick else dict(rays_per_probe=1024, rays_per_pass=64, bounces=16)
+    settings = (BakeSettings(rays_per_probe=64, bounces=2) if quick else
+                BakeSettings(rays_per_probe=1024, rays_per_pass=64, bounces=16))
     devices = ["cpu"] + ([device] if str(device).startswith("cuda") else [])
     records = []
     for name in scenes:
-        scene = load(name)
+        scene = load_scene(name)
         grid = _grid(scene, quick)
         for dev_name in devices:
             dev = resolve_device(dev_name)
-            baked = []
-            bake_s = median_time(lambda: baked.append(bake(scene, grid, device=dev, **settings)), repeats, device=dev)
+            baked, runtime = [], BakeRuntime(device=dev)
+            bake_s = median_time(lambda: baked.append(bake(scene, grid, settings, runtime=runtime)), repeats,
+                                 device=dev)
             fitted = []
             with warnings.catch_warnings():  # a declined fit costs the same; the record says so
                 warnings.simplefilter("ignore", FitWarning)
@@ -62,21 +58,8 @@ def run(*, quick: bool = False, device: str = "cpu", threads=None, repeats=None,
     return records
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="cpu", help="also time CUDA with --device cuda (default cpu)")
-    p.add_argument("--repeats", type=int, default=None, help="timed repeats after the warm-up (default 3)")
-    p.add_argument("--quick", action="store_true", help="small sizes and one repeat (a smoke run)")
-    p.add_argument("--json", default=None, metavar="PATH", help="also write the records as JSON")
-    args = p.parse_args(argv)
-    records = run(quick=args.quick, device=args.device, repeats=args.repeats)
-    for r in records:
-        print(f"{r['scene']:<12} {r['impl']:<10} {r['probes']:>6} probes  bake {r['bake_seconds']:8.3f} s  "
-              f"fit {r['seconds']:8.3f} s  fit / bake {r['ratio_vs_bake']:.2f}x")
-    if args.json:
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps(records, indent=2) + "\n")
-    return 0
+def main(argv=None) -> int:
+    return standalone_main(run, __doc__, argv, prog="python -m benchmarks.bench_fit")
 
 
 if __name__ == "__main__":

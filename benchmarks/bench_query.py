@@ -7,9 +7,10 @@ or on CUDA (``--device cuda``), and the float64 numpy reference
 view directions). Each figure is the median of repeats after a warm-up call (compilation
 excluded). ``ddgi`` reads the visibility from 16x16 octahedral distance maps, what a bake
 writes by default; ``ddgi-sh`` times the same weights from the order-1 SH moments (volumes
-baked without maps, or files of format version 1), side by side. Warp inputs are float32 device arrays, so the figures are the kernel, its
-launch and the output allocation, not host copies. On CUDA both kernel layouts are timed
-(``shprobe.query.LAYOUT``: per-probe arrays and per-cell tables). The volume is order 2 on
+baked without maps, or files of format version 1), side by side. Warp inputs are float32
+device arrays, so the figures are the kernel, its launch and the output allocation, not host
+copies. On CUDA both kernel layouts are timed (``layout=``: :class:`~shprobe.query.QueryLayout`
+per-probe arrays and per-cell tables). The volume is order 2 on
 a 16^3 grid with random coefficients, states and distance moments; the points fill it
 uniformly, in two orders: ``random`` (every thread's eight probes unrelated to its
 neighbours': the worst case for caches and GPU gathers) and ``spatial`` (the same points
@@ -20,20 +21,14 @@ same order and at most as many probes (an octree of three levels refined round a
 a floor, so a third of its probes are stitched), ``trilinear`` and ``ddgi``: the table's last
 column is its throughput over the uniform volume's.
 
-    python benchmarks/bench_query.py [--quick] [--device cpu|cuda] [--points N] [--json PATH]
+    python -m benchmarks.bench_query [--quick] [--device cpu|cuda] [--points N] [--json PATH]
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import os
-import platform
-import statistics
 import sys
-import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -42,34 +37,25 @@ import warp as wp
 from shprobe import conventions as cv
 from shprobe import query
 from shprobe._arrays import resolve_device
-from shprobe._io import atomic_path
-from shprobe.errors import ShprobeError
+from shprobe.blend import BlendOptions
 from shprobe.adaptive import AdaptiveGrid, PlacementOptions
 from shprobe.grid import ProbeGrid
+from shprobe.query import QueryLayout
 from shprobe.shade import shade
 from shprobe.volume import ProbeVolume
 
+from ._common import median_time, standalone_main
+
+#: The blends timed, by name: every extra weight off, and DDGI's (the default) on maps and on SH moments.
 WEIGHTINGS = {
-    "trilinear": dict(validity=False, backface=False, visibility=False),
-    "ddgi": dict(validity=True, backface=True, visibility=True),
-    "ddgi-sh": dict(validity=True, backface=True, visibility=True),
+    "trilinear": BlendOptions(validity=False, backface=False, visibility=False),
+    "ddgi": BlendOptions(),
+    "ddgi-sh": BlendOptions(),
 }
 #: Weightings timed on the volume without its visibility maps.
 SH_MOMENTS = ("ddgi-sh",)
 #: Texels per side of the benchmark volume's visibility maps (the bake's default).
 MAP_SIZE = 16
-
-
-def median_time(fn, repeats: int) -> float:
-    fn()  # warm-up: compiles and loads the kernel, uploads the volume
-    wp.synchronize()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        wp.synchronize()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 #: Layouts timed: the uniform 16^3 grid and an adaptive octree over the same box with about as many probes.
@@ -126,7 +112,8 @@ def _random_volume(grid, rng, order: int, map_size: int) -> ProbeVolume:
     map_mean = np.maximum(mean[:, None] + rng.normal(size=(n, 3)) @ dirs.T * 0.1, 0.05)
     maps = np.stack([map_mean, map_mean**2 + 0.02], axis=-1).reshape(n, map_size, map_size, 2)
     return ProbeVolume(grid=grid, order=order, coefficients=coeffs, standard_error=np.zeros_like(coeffs),
-                       sample_count=np.full(n, 256, np.int64), state=rng.choice([0, 1, 2], n, p=[0.8, 0.1, 0.1]).astype(np.uint8),
+                       sample_count=np.full(n, 256, np.int64),
+                       state=rng.choice([0, 1, 2], n, p=[0.8, 0.1, 0.1]).astype(np.uint8),
                        offsets=np.zeros((n, 3), np.float32), backface_fraction=np.zeros(n, np.float32),
                        visibility=vis, visibility_max_distance=2.0, visibility_map=cv.octahedral_add_border(maps))
 
@@ -148,11 +135,11 @@ def spatial_order(vol: ProbeVolume, points: np.ndarray) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
-def numpy_reference(vol, points, normals, view, options, chunk: int = 50_000):
+def numpy_reference(vol, points, normals, view, blend: BlendOptions, chunk: int = 50_000):
     for lo in range(0, points.shape[0], chunk):
         hi = lo + chunk
         query.irradiance_f64(vol, points[lo:hi], normals[lo:hi], view_dirs=view[lo:hi] if view is not None else None,
-                             **options)
+                             blend=blend)
 
 
 def bench(device_name: str, count: int, numpy_count: int, repeats: int, shade_too: bool, *,
@@ -188,37 +175,34 @@ def _bench_layout(dev, vol: ProbeVolume, layout_name: str, count: int, numpy_cou
     sh_only = dataclasses.replace(vol, visibility_map=None)
     dv_sh = query.upload(sh_only, dev)
     threads = [None] if dev.is_cuda else sorted({1, os.cpu_count() or 1})
-    # CUDA: both query layouts (shprobe.query.LAYOUT), since which is faster there is measured, not assumed
-    layouts = ("probes", "tables") if dev.is_cuda else (None,)
+    # CUDA: both query layouts, since which is faster there is measured, not assumed
+    layouts = (QueryLayout.PROBES, QueryLayout.TABLES) if dev.is_cuda else (None,)
     out = wp.empty(count, dtype=wp.vec3, device=dev)
     rows = []
     m = min(numpy_count, count)
-    for name, options in WEIGHTINGS.items():
+    for name, blend in WEIGHTINGS.items():
         if layout_name != "uniform" and name not in ADAPTIVE_WEIGHTINGS:
             continue
         vd = view[:m] if name != "trilinear" else None
         host, target = (sh_only, dv_sh) if name in SH_MOMENTS else (vol, dv)
-        t = median_time(lambda: numpy_reference(host, points[:m], normals[:m], vd, options), max(1, repeats // 2))
+        t = median_time(lambda: numpy_reference(host, points[:m], normals[:m], vd, blend), max(1, repeats // 2),
+                        device=dev)
         rows.append(dict(stage="irradiance", weights=name, impl="numpy float64", threads=1, count=m, seconds=t,
                          per_second=m / t, points="random", layout=layout_name))
         for order, (pw, nw, vw_all) in sets.items():
             vw = vw_all if name != "trilinear" else None
             for layout in layouts:
-                previous, query.LAYOUT = query.LAYOUT, layout
-                try:
-                    for th in threads:
-                        t = median_time(lambda: query.irradiance(target, pw, nw, view_dirs=vw, threads=th, **options),
-                                        repeats)
-                        impl = f"warp {dev.alias}" if layout is None else f"warp {dev.alias} {layout}"
-                        rows.append(dict(stage="irradiance", weights=name, impl=impl, threads=th or 0,
-                                         count=count, seconds=t, per_second=count / t, points=order,
-                                         layout=layout_name))
-                finally:
-                    query.LAYOUT = previous
+                for th in threads:
+                    t = median_time(lambda: query.irradiance(target, pw, nw, view_dirs=vw, blend=blend, layout=layout,
+                                                             threads=th), repeats, device=dev)
+                    impl = f"warp {dev.alias}" if layout is None else f"warp {dev.alias} {layout.value}"
+                    rows.append(dict(stage="irradiance", weights=name, impl=impl, threads=th or 0,
+                                     count=count, seconds=t, per_second=count / t, points=order,
+                                     layout=layout_name))
         for th in threads if out_rows else ():
             vw = v_w if name != "trilinear" else None
-            t = median_time(lambda: query.irradiance(target, p_w, n_w, view_dirs=vw, threads=th, out=out, **options),
-                            repeats)
+            t = median_time(lambda: query.irradiance(target, p_w, n_w, view_dirs=vw, threads=th, out=out, blend=blend),
+                            repeats, device=dev)
             rows.append(dict(stage="irradiance", weights=name, impl=f"warp {dev.alias} out=", threads=th or 0,
                              count=count, seconds=t, per_second=count / t, points="random", layout=layout_name))
     if shade_too:
@@ -226,7 +210,7 @@ def _bench_layout(dev, vol: ProbeVolume, layout_name: str, count: int, numpy_cou
         rough = wp.array(rng.uniform(size=count).astype(np.float32), dtype=wp.float32, device=dev)
         metal = wp.array(rng.uniform(size=count).astype(np.float32), dtype=wp.float32, device=dev)
         for th in threads:
-            t = median_time(lambda: shade(dv, p_w, n_w, v_w, color, rough, metal, threads=th), repeats)
+            t = median_time(lambda: shade(dv, p_w, n_w, v_w, color, rough, metal, threads=th), repeats, device=dev)
             rows.append(dict(stage="shade full", weights="ddgi", impl=f"warp {dev.alias}", threads=th or 0,
                              count=count, seconds=t, per_second=count / t, points="random", layout=layout_name))
     return rows
@@ -240,58 +224,56 @@ def uniform_ratios(rows: list[dict]) -> dict:
             if r.get("layout") == "adaptive" and not r["impl"].startswith("numpy") and key(r) in uniform}
 
 
-def print_table(rows: list[dict]) -> None:
-    base = {(r["weights"], r.get("layout")): r["per_second"] for r in rows if r["impl"].startswith("numpy")}
+def run(*, quick: bool = False, device: str = "cpu", threads=None, repeats=None, points: int | None = None,
+        numpy_points: int | None = None, out_rows: bool = False) -> list[dict]:
+    """Records ``{"benchmark": "query" | "query_shade", "weights", "points", "layout", "impl", "threads", ...}``.
+
+    :func:`bench`'s rows on the CPU (and, with ``device="cuda"``, on CUDA) at ``points`` query points
+    (default 4M; CUDA 64M); each Warp query record carries ``ratio_vs_numpy`` against the float64 numpy
+    record of its weights and layout, and an adaptive one ``ratio_vs_uniform`` against the uniform
+    layout's same row. ``threads`` keeps only those Warp CPU thread counts.
+    """
+    count = points or (20_000 if quick else 4_000_000)
+    numpy_count = numpy_points or (5_000 if quick else 200_000)
+    repeats = repeats or (2 if quick else 7)
+    rows = bench("cpu", count, numpy_count, repeats, True, out_rows=out_rows)
+    if str(device).startswith("cuda"):
+        cuda_count = points or (100_000 if quick else 64_000_000)
+        rows += [r for r in bench(device, cuda_count, numpy_count, repeats, True, out_rows=out_rows)
+                 if not r["impl"].startswith("numpy")]
+    if threads is not None:
+        rows = [r for r in rows if r["impl"] != "warp cpu" or r["threads"] in threads]
+    return as_records(rows)
+
+
+def as_records(rows: list[dict]) -> list[dict]:
+    """:func:`bench`'s rows as records (``value`` in Mpoint/s, with their ratios)."""
+    base = {(r["weights"], r.get("layout", "uniform")): r["per_second"] for r in rows if r["impl"].startswith("numpy")}
     vs_uniform = uniform_ratios(rows)
-    print(f"{'stage':<11} {'layout':<9} {'weights':<10} {'points':<8} {'implementation':<17} {'threads':>7} "
-          f"{'count':>10} {'median s':>10} {'points/s':>12} {'vs numpy':>9} {'vs uniform':>10}")
+    records = []
     for r in rows:
-        threads = "-" if r["threads"] == 0 else str(r["threads"])
-        ratio = r["per_second"] / base[(r["weights"], r.get("layout"))]
-        uni = vs_uniform.get((r["weights"], r["points"], r["impl"], r["threads"])) if r.get("layout") == "adaptive" else None
-        print(f"{r['stage']:<11} {r.get('layout', ''):<9} {r['weights']:<10} {r['points']:<8} {r['impl']:<17} "
-              f"{threads:>7} {r['count']:>10} {r['seconds']:>10.5f} {r['per_second']:>12.4g} {ratio:>8.1f}x "
-              f"{'' if uni is None else f'{uni:.2f}x':>10}")
+        rec = {"benchmark": "query" if r["stage"] == "irradiance" else "query_shade", "weights": r["weights"],
+               "points": r.get("points", "random"), "layout": r.get("layout", "uniform"),
+               "impl": r["impl"], "threads": r["threads"], "count": r["count"], "seconds": r["seconds"],
+               "value": r["per_second"] / 1e6, "unit": "Mpoint/s"}
+        if rec["benchmark"] == "query" and not r["impl"].startswith("numpy"):
+            rec["ratio_vs_numpy"] = r["per_second"] / base[(rec["weights"], rec["layout"])]  # numpy's random order
+            key = (r["weights"], rec["points"], r["impl"], r["threads"])
+            if rec["layout"] == "adaptive" and key in vs_uniform:
+                rec["ratio_vs_uniform"] = vs_uniform[key]  # the uniform layout's same row
+        records.append(rec)
+    return records
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="cpu", help="Warp device (cpu or cuda); default cpu")
-    p.add_argument("--points", type=int, default=None,
-                   help="query points (default 4e6 on the CPU, 64e6 on CUDA)")
-    p.add_argument("--numpy-points", type=int, default=200_000, help="points for the numpy reference (default 2e5)")
-    p.add_argument("--repeats", type=int, default=7, help="timed repeats after the warm-up (default 7)")
-    p.add_argument("--no-shade", action="store_true", help="skip the shading rows")
-    p.add_argument("--no-out-rows", action="store_true", help="skip the rows with a reused out= array")
-    p.add_argument("--quick", action="store_true", help="small sizes and 3 repeats (a smoke run)")
-    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the results as JSON")
-    args = p.parse_args(argv)
-    try:
-        dev = resolve_device(args.device)
-        count = args.points or (64_000_000 if dev.is_cuda else 4_000_000)
-        if args.quick:
-            count, args.numpy_points, args.repeats = 100_000, 20_000, 3
-        rows = bench(args.device, count, args.numpy_points, args.repeats, not args.no_shade,
-                     out_rows=not args.no_out_rows)
-    except ShprobeError as exc:
-        print(f"bench_query: error: {exc}", file=sys.stderr)
-        return 2
-    print_table(rows)
-    if args.json is not None:
-        doc = {
-            "benchmark": "bench_query",
-            "device": str(resolve_device(args.device)),
-            "device_name": getattr(resolve_device(args.device), "name", ""),
-            "machine": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(),
-            "python": sys.version.split()[0],
-            "warp": wp.__version__,
-            "repeats": args.repeats,
-            "rows": rows,
-        }
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    return 0
+def main(argv=None) -> int:
+    def add_options(p):
+        p.add_argument("--points", type=int, default=None, help="query points (default 4e6 on the CPU, 64e6 on CUDA)")
+        p.add_argument("--numpy-points", type=int, default=None, help="points of the numpy reference (default 2e5)")
+        p.add_argument("--out-rows", action="store_true", help="also time the Warp rows with a reused out= array")
+
+    return standalone_main(run, __doc__, argv, add_options=add_options, prog="python -m benchmarks.bench_query",
+                           options=lambda a: {"points": a.points, "numpy_points": a.numpy_points,
+                                              "out_rows": a.out_rows})
 
 
 if __name__ == "__main__":

@@ -9,17 +9,11 @@ ratio to raw Embree is the fraction of Embree's throughput the numpy shading kee
 (the goal is at least half). The two are timed in alternation and the ratio is the median
 of the pairs' ratios, so the drift of a shared machine falls on both sides alike.
 
-    python -m benchmarks.bench_reference [--quick] [--json PATH] [--repeats N]
-
-Also prints the Cornell-box irradiance at three points with their standard errors.
+    python -m benchmarks.bench_reference [--quick] [--json PATH] [--repeats N] [--threads 1 2]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -29,32 +23,11 @@ from typing import NamedTuple
 import numpy as np
 
 from shprobe import reference
-from shprobe.scenes import load
+
+from ._common import load_scene, standalone_main
 
 #: Scenes timed by default: a tiny one (Embree at its fastest) and a 240k-triangle one.
 SCENES = ["cornell_box", "box_field"]
-
-
-def cornell_points(scene) -> dict:
-    """Floor centre under the light, the tall block's top centre, the red wall's centre (with normals)."""
-    p = scene.positions.astype(np.float64)[scene.indices]
-    lights = scene.emitters.corners.reshape(-1, 3).mean(axis=0)
-    lo, hi = scene.bounds
-    flat = np.ptp(p[:, :, 1], axis=1) == 0.0
-    h = p[:, 0, 1]
-    tops = np.nonzero(flat & (h > lo[1] + 1e-3) & (h < hi[1] - 1e-3))[0]
-    top = tops[h[tops] == h[tops].max()]
-    red = [k for k, m in enumerate(scene.materials) if m.name == "red"]
-    wall = np.nonzero(np.isin(scene.material_ids, red))[0]
-    wall_centre = p[wall].reshape(-1, 3).mean(axis=0)
-    wall_normal = scene.triangle_normals[wall[0]]
-    if wall_normal @ (0.5 * (lo + hi) - wall_centre) < 0:  # face into the box
-        wall_normal = -wall_normal
-    return {
-        "floor under the light": (np.array([lights[0], lo[1], lights[2]]), np.array([0.0, 1.0, 0.0])),
-        "tall block top": (p[top].reshape(-1, 3).mean(axis=0), np.array([0.0, 1.0, 0.0])),
-        "red wall": (wall_centre, wall_normal),
-    }
 
 
 def workload(scene, count: int, rng) -> tuple[np.ndarray, np.ndarray]:
@@ -120,12 +93,8 @@ def _time_scene(scene, point_count: int, spp: int, thread_counts, repeats: int, 
                                     progress=False)
 
     shade(1)  # warm-up
-    reference._ray_log = []
-    try:
+    with reference.ray_log() as log:
         est = shade(1)
-        log = reference._ray_log
-    finally:
-        reference._ray_log = None
     assert est.rays == sum(e[1].shape[0] for e in log)
     timings = []
     for th in thread_counts:
@@ -149,11 +118,6 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
     repeats = repeats or (1 if quick else 5)
     point_count, spp = (32, 32) if quick else (512, 512)
     thread_counts = list(threads or [1, 2])
-    try:
-        from ._common import load_scene
-    except ImportError:  # pragma: no cover - run as a script
-        from _common import load_scene
-
     rng = np.random.default_rng(0)
     records = []
     for name in scenes:
@@ -170,74 +134,12 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a small workload (seconds)")
-    parser.add_argument("--repeats", type=int, default=None, help="timed repeats (median reported)")
-    parser.add_argument("--json", metavar="PATH", help="also write the results as JSON")
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="thread counts to time (default 1 2)")
-    parser.add_argument("--scenes", nargs="+", default=SCENES, help=f"built-in scenes to time (default {' '.join(SCENES)})")
-    args = parser.parse_args(argv)
-    repeats = args.repeats or (3 if args.quick else 5)
-    point_count, spp = (256, 256) if args.quick else (512, 512)
-    rng = np.random.default_rng(0)
-    tables = []
-    for name in args.scenes:
-        scene = load(name)
-        rays, timings = _time_scene(scene, point_count, spp, args.threads, repeats, rng)
-        rows = [{
-            "threads": t.threads,
-            "reference_s": t.reference_s,
-            "embree_s": t.embree_s,
-            "reference_rays_per_s": rays / t.reference_s,
-            "embree_rays_per_s": rays / t.embree_s,
-            "paths_per_s": point_count * spp / t.reference_s,
-            "ratio": t.ratio,
-        } for t in timings]
-        tables.append({"scene": name, "triangles": scene.triangle_count, "points": point_count, "spp": spp,
-                       "rays": rays, "rows": rows})
-        print(f"{name} ({scene.triangle_count} triangles): irradiance, {point_count} points x {spp} spp = "
-              f"{point_count * spp} paths, {rays} Embree rays ({rays / (point_count * spp):.2f} per path), "
-              f"median of {repeats}")
-        print(f"{'threads':>7} {'reference Mray/s':>17} {'raw Embree Mray/s':>18} {'ratio':>6} {'paths/s':>10}")
-        for r in rows:
-            print(f"{r['threads']:>7} {r['reference_rays_per_s'] / 1e6:>17.3f} {r['embree_rays_per_s'] / 1e6:>18.3f} "
-                  f"{r['ratio']:>6.2f} {r['paths_per_s']:>10.0f}")
-        if len(rows) > 1:
-            print(f"speed-up {rows[-1]['threads']} threads vs {rows[0]['threads']}: reference "
-                  f"{rows[0]['reference_s'] / rows[-1]['reference_s']:.2f}x, "
-                  f"raw Embree {rows[0]['embree_s'] / rows[-1]['embree_s']:.2f}x")
-        print()
+    def add_options(p):
+        p.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="thread counts to time (default 1 2)")
+        p.add_argument("--scenes", nargs="+", default=SCENES, help=f"built-in scenes (default {' '.join(SCENES)})")
 
-    cornell_spp = 20_000 if args.quick else 400_000
-    cornell = load("cornell_box")
-    named = cornell_points(cornell)
-    p = np.array([v[0] for v in named.values()])
-    n = np.array([v[1] for v in named.values()])
-    t = time.perf_counter()
-    e = reference.irradiance(cornell, p, n, spp=cornell_spp, seed=7, progress=None)
-    t = time.perf_counter() - t
-    print(f"\nCornell-box irradiance (W/m^2, RGB), {cornell_spp} spp, {t:.1f} s:")
-    points_out = []
-    for k, name in enumerate(named):
-        rel = e.stderr[k] / e.mean[k]
-        print(f"  {name:<22} {np.round(e.mean[k], 4).tolist()} +- {np.round(e.stderr[k], 4).tolist()} "
-              f"(rel {np.round(rel * 100, 2).tolist()} %)")
-        points_out.append({"name": name, "point": p[k].tolist(), "normal": n[k].tolist(),
-                           "mean": e.mean[k].tolist(), "stderr": e.stderr[k].tolist()})
-
-    if args.json:
-        from shprobe._io import atomic_path
-
-        result = {
-            "benchmark": "reference",
-            "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0]},
-            "repeats": repeats,
-            "scenes": tables,
-            "cornell_irradiance": {"spp": cornell_spp, "points": points_out},
-        }
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps(result, indent=2))
-    return 0
+    return standalone_main(run, __doc__, argv, add_options=add_options, prog="python -m benchmarks.bench_reference",
+                           options=lambda args: {"threads": args.threads, "scenes": args.scenes})
 
 
 if __name__ == "__main__":

@@ -6,39 +6,20 @@ a warm-up call (kernel compilation excluded). Inputs are float32 Warp arrays alr
 the device, so the Warp figures are the kernels plus their launch overhead, not host
 copies.
 
-    python benchmarks/bench_sh.py [--quick] [--device cpu|cuda] [--orders 2,4] [--json PATH]
+    python -m benchmarks.bench_sh [--quick] [--device cpu|cuda] [--orders 2 4] [--json PATH]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
-import statistics
 import sys
-import time
-from pathlib import Path
 
 import numpy as np
 import warp as wp
 
 from shprobe import sh
 from shprobe._arrays import resolve_device
-from shprobe._io import atomic_path
-from shprobe.errors import ShprobeError
 
-
-def median_time(fn, repeats: int) -> float:
-    fn()  # warm-up: compiles and loads the kernel
-    if hasattr(wp, "synchronize"):
-        wp.synchronize()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        wp.synchronize()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+from ._common import median_time, standalone_main
 
 
 def projection_numpy(d, v, w, order):
@@ -62,18 +43,19 @@ def bench(device_name: str, orders: list[int], samples: int, normals: int, repea
     rows = []
     for order in orders:
         coeffs = projection_numpy(d, v, w, order)
-        t = median_time(lambda: projection_numpy(d, v, w, order), repeats)
+        t = median_time(lambda: projection_numpy(d, v, w, order), repeats, device=dev)
         rows.append(dict(stage="projection", order=order, impl="numpy float64", threads=1, count=samples,
                          seconds=t, per_second=samples / t))
         for threads in thread_options:
-            t = median_time(lambda: sh.project_samples(d_w, v_w, w_w, order, threads=threads), repeats)
+            t = median_time(lambda: sh.project_samples(d_w, v_w, w_w, order, threads=threads), repeats,
+                            device=dev)
             rows.append(dict(stage="projection", order=order, impl=f"warp {dev.alias}",
                              threads=threads or 0, count=samples, seconds=t, per_second=samples / t))
-        t = median_time(lambda: sh.irradiance_f64(coeffs, nrm), repeats)
+        t = median_time(lambda: sh.irradiance_f64(coeffs, nrm), repeats, device=dev)
         rows.append(dict(stage="irradiance", order=order, impl="numpy float64", threads=1, count=normals,
                          seconds=t, per_second=normals / t))
         for threads in thread_options:
-            t = median_time(lambda: sh.irradiance(coeffs, n_w, threads=threads), repeats)
+            t = median_time(lambda: sh.irradiance(coeffs, n_w, threads=threads), repeats, device=dev)
             rows.append(dict(stage="irradiance", order=order, impl=f"warp {dev.alias}",
                              threads=threads or 0, count=normals, seconds=t, per_second=normals / t))
     return rows
@@ -110,49 +92,12 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
     return records
 
 
-def print_table(rows: list[dict]) -> None:
-    base = {(r["stage"], r["order"]): r["per_second"] for r in rows if r["impl"].startswith("numpy")}
-    print(f"{'stage':<11} {'order':>5} {'implementation':<16} {'threads':>7} {'count':>9} "
-          f"{'median s':>10} {'items/s':>12} {'vs numpy':>9}")
-    for r in rows:
-        threads = "-" if r["threads"] == 0 else str(r["threads"])
-        ratio = r["per_second"] / base[(r["stage"], r["order"])]
-        print(f"{r['stage']:<11} {r['order']:>5} {r['impl']:<16} {threads:>7} {r['count']:>9} "
-              f"{r['seconds']:>10.5f} {r['per_second']:>12.4g} {ratio:>8.2f}x")
+def main(argv=None) -> int:
+    def add_options(p):
+        p.add_argument("--orders", type=int, nargs="+", default=[2, 4], help="SH orders (default 2 4)")
 
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="cpu", help="Warp device (cpu or cuda); default cpu")
-    p.add_argument("--orders", default="2,4", help="comma-separated SH orders (default 2,4)")
-    p.add_argument("--samples", type=int, default=1_000_000, help="projection samples (default 1e6)")
-    p.add_argument("--normals", type=int, default=1_000_000, help="irradiance normals (default 1e6)")
-    p.add_argument("--repeats", type=int, default=7, help="timed repeats after the warm-up (default 7)")
-    p.add_argument("--quick", action="store_true", help="tiny sizes and 3 repeats (a smoke run)")
-    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the results as JSON")
-    args = p.parse_args(argv)
-    if args.quick:
-        args.samples, args.normals, args.repeats = 20_000, 20_000, 3
-    orders = [int(o) for o in args.orders.split(",") if o.strip()]
-    try:
-        rows = bench(args.device, orders, args.samples, args.normals, args.repeats)
-    except ShprobeError as exc:
-        print(f"bench_sh: error: {exc}", file=sys.stderr)
-        return 2
-    print_table(rows)
-    if args.json is not None:
-        doc = {
-            "benchmark": "bench_sh",
-            "device": str(resolve_device(args.device)),
-            "machine": platform.processor() or platform.machine(),
-            "python": sys.version.split()[0],
-            "warp": wp.__version__,
-            "repeats": args.repeats,
-            "rows": rows,
-        }
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    return 0
+    return standalone_main(run, __doc__, argv, add_options=add_options, prog="python -m benchmarks.bench_sh",
+                           options=lambda args: {"orders": args.orders})
 
 
 if __name__ == "__main__":

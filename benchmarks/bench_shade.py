@@ -14,19 +14,18 @@ and loads its kernels).
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 
 import numpy as np
 import warp as wp
 
-try:  # as shprobe.benchmarks or as the top-level benchmarks of a checkout
-    from ._common import cpu_thread_counts, machine_info, median_time
-    from .bench_query import RESOLUTION, SPACING, make_volume
-except ImportError:  # pragma: no cover - run as a script
-    from _common import cpu_thread_counts, machine_info, median_time
-    from bench_query import RESOLUTION, SPACING, make_volume
+from shprobe import query
+from shprobe._arrays import resolve_device
+from shprobe.glossy import GlossyModel
+from shprobe.shade import shade
+
+from ._common import cpu_thread_counts, median_time, standalone_main
+from .bench_query import RESOLUTION, SPACING, make_volume
 
 #: SH orders timed (the first only at quick sizes).
 ORDERS = (2, 4)
@@ -46,11 +45,6 @@ def _inputs(dev, count: int, rng) -> list:
 def run(*, quick: bool = False, device: str = "cpu", threads=None, repeats: int | None = None) -> list[dict]:
     """Records ``{"benchmark": "shade", "glossy_model", "order", "impl", "threads", "count", "seconds",
     "value" (Mpoint/s), "unit", "ratio_vs_split_sum"}``."""
-    from shprobe import query
-    from shprobe._arrays import resolve_device
-    from shprobe.glossy import GlossyModel
-    from shprobe.shade import shade
-
     repeats = repeats or (2 if quick else 7)
     devices = ["cpu"] + ([device] if str(device).startswith("cuda") else [])
     records = []
@@ -87,25 +81,7 @@ def _interleaved_medians(calls: dict, repeats: int, device) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a small workload (seconds)")
-    parser.add_argument("--device", default="cpu", help="also time this CUDA device (default: the CPU only)")
-    parser.add_argument("--repeats", type=int, default=None, help="timed repeats (median reported)")
-    parser.add_argument("--json", metavar="PATH", help="also write the records and the machine as JSON")
-    args = parser.parse_args(argv)
-    wp.config.quiet = True
-    records = run(quick=args.quick, device=args.device, repeats=args.repeats)
-    print(f"{'model':<20} {'order':>5} {'impl':<10} {'threads':>7} {'Mpoint/s':>9} {'vs split sum':>12}")
-    for r in records:
-        print(f"{r['glossy_model']:<20} {r['order']:>5} {r['impl']:<10} {r['threads'] or '-':>7} {r['value']:>9.4g} "
-              f"{r['ratio_vs_split_sum']:>11.2f}x")
-    if args.json:
-        from shprobe._io import atomic_path
-
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps({"machine": machine_info(args.device), "quick": args.quick,
-                                       "results": records}, indent=2) + "\n")
-    return 0
+    return standalone_main(run, __doc__, argv, prog="python -m benchmarks.bench_shade")
 
 
 if __name__ == "__main__":

@@ -23,18 +23,18 @@ thread count, from the same run.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import warp as wp
 
-try:  # as shprobe.benchmarks or as the top-level benchmarks of a checkout
-    from ._common import EMBREE_THREADS, cpu_thread_counts, load_scene, machine_info, median_time
-except ImportError:  # pragma: no cover - run as a script
-    from _common import EMBREE_THREADS, cpu_thread_counts, load_scene, machine_info, median_time
+from shprobe import ProbeGrid
+from shprobe._arrays import launch_split, resolve_device
+from shprobe.bake import CPU_BVH_LEAF_SIZE
+from shprobe.kernels import bake as kb
+
+from ._common import EMBREE_THREADS, EmbreeScene, cpu_thread_counts, load_scene, median_time, standalone_main
 
 SCENES = ("cornell_box", "box_field")
 RAY_KINDS = ("probe", "bounce", "shadow")
@@ -49,8 +49,6 @@ BENCH_LAYOUT = "centres"
 
 def bake_grid(scene_name: str, scene, quick: bool):
     """The bake benchmark's probe grid: Cornell 9^3, box_field 22^3 over its boxes (RTXGI sizes)."""
-    from shprobe import ProbeGrid
-
     if scene_name == "box_field":
         n = 4 if quick else 22
         return ProbeGrid.fit(((-100.0, 0.0, -100.0), (100.0, 12.0, 100.0)), resolution=(n, n, n), layout=BENCH_LAYOUT)
@@ -67,25 +65,7 @@ def fibonacci_directions(count: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-class _Embree:
-    def __init__(self, scene):
-        from embreex import rtcore_scene as rtcs
-        from embreex.mesh_construction import TriangleMesh
-
-        self.scene = rtcs.EmbreeScene()
-        TriangleMesh(self.scene, scene.positions.astype(np.float32), scene.indices.astype(np.int32))
-        self.scene.run(np.zeros((1, 3), np.float32), np.array([[0.0, 1.0, 0.0]], np.float32))  # commit the BVH
-
-    def closest(self, o, d):
-        return self.scene.run(o, d, output=1)
-
-    def occluded(self, o, d, dists=None):
-        if dists is None:
-            return self.scene.run(o, d, query="OCCLUDED")
-        return self.scene.run(o, d, dists=dists, query="OCCLUDED")
-
-
-def make_rays(scene, grid, rays_per_probe: int, embree: _Embree, seed: int = 0) -> dict:
+def make_rays(scene, grid, rays_per_probe: int, embree: EmbreeScene, seed: int = 0) -> dict:
     """``{kind: (origins [N, 3] float32, directions [N, 3] float32)}`` for :data:`RAY_KINDS`."""
     rng = np.random.default_rng(seed)
     dirs = fibonacci_directions(rays_per_probe)
@@ -112,7 +92,7 @@ def make_rays(scene, grid, rays_per_probe: int, embree: _Embree, seed: int = 0) 
     return {"probe": (o, d), "bounce": (xo, wi.astype(np.float32)), "shadow": (xo, np.ascontiguousarray(sun))}
 
 
-def time_embree(embree: _Embree, kind: str, rays, threads: int, repeats: int) -> float:
+def time_embree(embree: EmbreeScene, kind: str, rays, threads: int, repeats: int) -> float:
     o, d = rays
     query = embree.occluded if kind == "shadow" else embree.closest
     if threads == 1:
@@ -124,9 +104,6 @@ def time_embree(embree: _Embree, kind: str, rays, threads: int, repeats: int) ->
 
 
 def time_warp(mesh_id, kind: str, rays, device, threads, repeats: int) -> float:
-    from shprobe._arrays import launch_split
-    from shprobe.kernels import bake as kb
-
     n = rays[0].shape[0]
     o = wp.array(rays[0], dtype=wp.vec3, device=device)
     d = wp.array(rays[1], dtype=wp.vec3, device=device)
@@ -152,7 +129,6 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
     ``device="cuda"`` adds Warp CUDA records (lbvh and sah) to the CPU ones. ``threads``:
     Warp CPU thread counts (default one and every core); embreex always runs on 1 and 2.
     """
-    from shprobe._arrays import resolve_device
     repeats = repeats or (2 if quick else 5)
     rays_per_probe = rays_per_probe or (16 if quick else 256)
     warp_threads = list(threads or cpu_thread_counts())
@@ -162,10 +138,8 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
     for name in scenes:
         scene = load_scene(name)
         grid = bake_grid(name, scene, quick)
-        embree = _Embree(scene)
+        embree = EmbreeScene(scene)
         rays = make_rays(scene, grid, rays_per_probe, embree)
-        from shprobe.bake import CPU_BVH_LEAF_SIZE
-
         # the bake's CPU BVH, and Warp's default leaf size beside it
         cpu_leaves = sorted({CPU_BVH_LEAF_SIZE, WARP_DEFAULT_LEAF_SIZE})
         meshes = {("cpu", f"sah/leaf{leaf}"): scene.to_warp(cpu, bvh_constructor="sah", leaf_size=leaf)
@@ -202,33 +176,13 @@ def run(*, quick: bool = False, device: str = "cpu", threads: list[int] | None =
     return records
 
 
-def print_table(records: list[dict]) -> None:
-    print(f"{'scene':<12} {'rays':<7} {'count':>9} {'implementation':<18} {'threads':>7} {'Mray/s':>9} {'vs embreex':>10}")
-    for r in records:
-        ratio = f"{r['ratio_vs_embreex']:.2f}x" if "ratio_vs_embreex" in r else ""
-        th = "-" if r["threads"] == 0 else str(r["threads"])
-        print(f"{r['scene']:<12} {r['rays']:<7} {r['count']:>9} {r['impl']:<18} {th:>7} {r['value']:>9.3f} {ratio:>10}")
-
-
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="tiny sizes (a smoke run)")
-    p.add_argument("--device", default="cpu", help="cpu, or cuda to add CUDA records")
-    p.add_argument("--repeats", type=int, default=None, help="timed repeats (median reported)")
-    p.add_argument("--scenes", nargs="+", default=list(SCENES), help="built-in scenes")
-    p.add_argument("--rays", type=int, default=None, help="rays per probe (default 256; quick 16)")
-    p.add_argument("--json", metavar="PATH", help="also write the records as JSON")
-    args = p.parse_args(argv)
-    wp.config.quiet = True
-    records = run(quick=args.quick, device=args.device, repeats=args.repeats, scenes=args.scenes,
-                  rays_per_probe=args.rays)
-    print_table(records)
-    if args.json:
-        from shprobe._io import atomic_path
+    def add_options(p):
+        p.add_argument("--scenes", nargs="+", default=list(SCENES), help="built-in scenes")
+        p.add_argument("--rays", type=int, default=None, help="rays per probe (default 256; quick 16)")
 
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps({"machine": machine_info(args.device), "results": records}, indent=2) + "\n")
-    return 0
+    return standalone_main(run, __doc__, argv, add_options=add_options, prog="python -m benchmarks.bench_trace",
+                           options=lambda args: {"scenes": args.scenes, "rays_per_probe": args.rays})
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from shprobe import conventions as cv
 from shprobe import encodings as enc
@@ -207,13 +208,9 @@ def sphere_normals(size: int, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 def figure(maps: dict[str, Path], out: Path, size: int = 80) -> None:
     """Irradiance spheres: a row per map, the reference then each encoding (its mean error below it), seen
     from 70 degrees beside the strongest cap so that the lit side and the terminator both show."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     columns = ("reference",) + FIGURE_KINDS
-    fig, axes = plt.subplots(len(maps), len(columns), figsize=(1.1 * len(columns), 1.25 * len(maps)), squeeze=False)
+    fig = Figure(figsize=(1.1 * len(columns), 1.25 * len(maps)))  # no pyplot: no GUI backend, nothing to close
+    axes = fig.subplots(len(maps), len(columns), squeeze=False)
     for row, (name, path) in zip(axes, maps.items()):
         light = enc.Radiance.from_latlong(read_exr(path))
         axes_of_caps = enc.encode("l2+caps", light).caps()[0]
@@ -238,7 +235,6 @@ def figure(maps: dict[str, Path], out: Path, size: int = 80) -> None:
     fig.tight_layout(pad=0.2, h_pad=0.3, w_pad=0.1)
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:

@@ -1,11 +1,11 @@
 """Where a bake's time goes: BVH builds, BVH constructor and passes per launch, a large bake,
 and a host profile (``cProfile``) of one bake.
 
-    python benchmarks/profile_bake.py [--device cuda] [--scene box_field] [--large 44]
+    python -m benchmarks.profile_bake [--device cuda] [--scene box_field] [--large 44]
 
 Each bake is timed whole (median of repeats, after an untimed warm-up) and reported as
-path segments per second, as ``bench_bake`` does. What this showed on an H100 is in
-``benchmarks/RESULTS.md`` (GPU, the bake rows of run B).
+path segments per second, as ``bench_bake`` does; ``docs/performance.md`` (the bake on
+CUDA) says what it showed.
 """
 
 from __future__ import annotations
@@ -14,33 +14,22 @@ import argparse
 import cProfile
 import io
 import pstats
-import statistics
-import time
 
 import warp as wp
 
-try:
-    from .bench_trace import BENCH_LAYOUT, bake_grid
-    from ._common import load_scene
-except ImportError:  # pragma: no cover - run as a script
-    from bench_trace import BENCH_LAYOUT, bake_grid
-    from _common import load_scene
-
 from shprobe import ProbeGrid
 from shprobe._arrays import resolve_device
-from shprobe.bake import bake
+from shprobe.bake import BakeRuntime, BakeSettings, bake
+
+from ._common import load_scene, median_time
+from .bench_trace import BENCH_LAYOUT, bake_grid
 
 
-def _timed(fn, repeats: int):
-    fn()
-    wp.synchronize()
-    times, result = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = fn()
-        wp.synchronize()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), result
+def _timed(fn, repeats: int, device):
+    """(median seconds, the last call's result) of ``fn()``, as :func:`._common.median_time` times it."""
+    results = []
+    seconds = median_time(lambda: results.append(fn()), repeats, device=device)
+    return seconds, results[-1]
 
 
 def main(argv=None) -> int:
@@ -57,22 +46,23 @@ def main(argv=None) -> int:
     ctors = ("lbvh", "sah") if dev.is_cuda else ("sah",)
     print(f"{args.scene}: {grid.probe_count} probes x 256 rays on {dev}", flush=True)
     for ctor in ctors:
-        t, _ = _timed(lambda: scene.to_warp(dev, bvh_constructor=ctor), args.repeats)
+        t, _ = _timed(lambda: scene.to_warp(dev, bvh_constructor=ctor), args.repeats, dev)
         print(f"BVH build {ctor}: {t * 1e3:.1f} ms", flush=True)
 
     def run(g, ctor, ppl):
-        return bake(scene, g, rays_per_probe=256, bounces=4, device=dev, bvh_constructor=ctor, passes_per_launch=ppl)
+        return bake(scene, g, BakeSettings(rays_per_probe=256, bounces=4),
+                    runtime=BakeRuntime(device=dev, bvh_constructor=ctor, passes_per_launch=ppl))
 
     for ctor in ctors:
         for ppl in (1, None):
-            t, v = _timed(lambda: run(grid, ctor, ppl), args.repeats)
+            t, v = _timed(lambda: run(grid, ctor, ppl), args.repeats, dev)
             segs = v.metadata["segments_traced"]
             print(f"bake {ctor}, passes_per_launch={ppl}: {t * 1e3:.1f} ms, {segs} segments, "
                   f"{segs / t / 1e9:.3f} Gseg/s", flush=True)
     if args.large:
         big = ProbeGrid.fit(scene, resolution=(args.large,) * 3, layout=BENCH_LAYOUT)
         for ctor in ctors:
-            t, v = _timed(lambda: run(big, ctor, None), 1)
+            t, v = _timed(lambda: run(big, ctor, None), 1, dev)
             segs = v.metadata["segments_traced"]
             print(f"bake {args.large}^3 {ctor}: {t * 1e3:.1f} ms, {segs} segments, {segs / t / 1e9:.3f} Gseg/s",
                   flush=True)

@@ -43,21 +43,23 @@ import functools
 
 import warp as wp
 
-from .random import random_key, random_uniform, random_uniform3
-from .sampling import INV_PI, cosine_hemisphere, power_heuristic, spherical_fibonacci, to_world, uniform_rotation
+from .random import random_key, random_uniform, random_uniform2, random_uniform3
+from .sampling import INV_PI, cosine_hemisphere, spherical_fibonacci, to_world, uniform_rotation
 from .scene import (
+    LIGHT_ENVIRONMENT,
+    LIGHT_SUN,
+    RAY_FAR,
+    LightSample,
     SceneData,
-    emitter_pdf_area,
-    emitter_sample,
-    env_pdf,
-    env_radiance,
-    env_sample,
-    in_sun_cone,
-    sun_sample,
+    add_escaped_light,
+    emission_weight,
+    no_light_sample,
+    sample_distant_light,
+    sample_emitter_light,
     surface_albedo_at,
     surface_emission,
 )
-from .interpolate import vec8f
+from .lattice import vec8f
 from .octahedral import octahedral_texel_direction
 from .sh import sh_basis_func
 
@@ -67,8 +69,6 @@ wp.set_module_options({"enable_backward": False})
 ROTATION_STREAM = 2147483647
 #: Pass indices at and above this draw the rays of the inside-geometry classification.
 CLASSIFY_PASS_BASE = 1073741824
-#: Farther than any scene: ``max_t`` of rays that may escape.
-RAY_FAR = wp.constant(1.0e30)
 #: Coefficient count of the hit-distance moments (SH order 1).
 VISIBILITY_COEFFS = 4
 
@@ -87,6 +87,15 @@ def max3(v: wp.vec3) -> float:
 
 
 UNIFORM_SPHERE_PDF = wp.constant(0.07957747154594767)  # 1 / (4 pi)
+
+
+@wp.func
+def roulette_survival(throughput: wp.vec3, u: float) -> float:
+    """Russian roulette: the probability the path survived with uniform ``u``, or 0 where it ends."""
+    survive = wp.min(max3(throughput), 0.95)
+    if u >= survive:
+        return 0.0
+    return survive
 
 
 @wp.func
@@ -125,49 +134,28 @@ def trace_from_hit(
         key = random_key(seed, probe, pass_index, ray, depth)
         p = x + n * ray_epsilon  # every new ray leaves on the n side: offset along the geometric normal
         f_scale = wp.cw_mul(throughput, albedo) * INV_PI  # throughput * f
-
+        # next-event estimates against cosine sampling (density cos / pi)
         if scene.emitter_count > 0:
-            es = emitter_sample(scene, random_uniform(key, 0), random_uniform(key, 1), random_uniform(key, 2))
-            to_light = es.point - p
-            dist2 = wp.dot(to_light, to_light)
-            if es.pdf_area > 0.0 and dist2 > 4.0 * ray_epsilon * ray_epsilon:
-                dist = wp.sqrt(dist2)
-                wl = to_light / dist
-                cos_x = wp.dot(n, wl)
-                cos_l = wp.abs(wp.dot(es.normal, wl))
-                if cos_x > 0.0 and cos_l > 0.0:
-                    segments += 1
-                    if not wp.mesh_query_ray_anyhit(scene.mesh, p, wl, dist - 2.0 * ray_epsilon):
-                        pdf_light = es.pdf_area * dist2 / cos_l
-                        mis = power_heuristic(pdf_light, cos_x * INV_PI)
-                        radiance = radiance + wp.cw_mul(f_scale, es.radiance) * (cos_x * mis / pdf_light)
-
+            ls = sample_emitter_light(scene, p, n, True, f_scale, INV_PI, random_uniform3(key, 0), ray_epsilon)
+            radiance = radiance + ls.value
+            segments += ls.segments
         if scene.env_present != 0:
-            ds = env_sample(scene, random_uniform(key, 3), random_uniform(key, 4))
-            cos_x = wp.dot(n, ds.direction)
-            if cos_x > 0.0 and ds.pdf > 0.0:
-                segments += 1
-                if not wp.mesh_query_ray_anyhit(scene.mesh, p, ds.direction, RAY_FAR):
-                    mis = power_heuristic(ds.pdf, cos_x * INV_PI)
-                    radiance = radiance + wp.cw_mul(f_scale, env_radiance(scene, ds.direction)) * (cos_x * mis / ds.pdf)
-
+            ls = sample_distant_light(scene, LIGHT_ENVIRONMENT, p, n, True, f_scale, INV_PI,
+                                      random_uniform2(key, 3), True)
+            radiance = radiance + ls.value
+            segments += ls.segments
         if scene.sun_present != 0:
-            ss = sun_sample(scene, random_uniform(key, 5), random_uniform(key, 6))
-            cos_x = wp.dot(n, ss.direction)
-            if cos_x > 0.0 and ss.pdf > 0.0:
-                segments += 1
-                if not wp.mesh_query_ray_anyhit(scene.mesh, p, ss.direction, RAY_FAR):
-                    mis = power_heuristic(ss.pdf, cos_x * INV_PI)
-                    radiance = radiance + wp.cw_mul(f_scale, scene.sun_radiance) * (cos_x * mis / ss.pdf)
+            ls = sample_distant_light(scene, LIGHT_SUN, p, n, True, f_scale, INV_PI, random_uniform2(key, 5), True)
+            radiance = radiance + ls.value
+            segments += ls.segments
 
         # continue by cosine sampling: f cos / pdf = albedo
-        local = cosine_hemisphere(wp.vec2(random_uniform(key, 7), random_uniform(key, 8)))
-        wi = wp.normalize(to_world(local, n))
+        wi = wp.normalize(to_world(cosine_hemisphere(random_uniform2(key, 7)), n))
         pdf_bsdf = wp.max(wp.dot(n, wi), 0.0) * INV_PI
         throughput = wp.cw_mul(throughput, albedo)
         if depth >= rr_start:
-            survive = wp.min(max3(throughput), 0.95)
-            if random_uniform(key, 9) >= survive:
+            survive = roulette_survival(throughput, random_uniform(key, 9))
+            if survive == 0.0:
                 break
             throughput = throughput / survive
         if max3(throughput) <= 0.0:
@@ -176,12 +164,7 @@ def trace_from_hit(
         segments += 1
         q = wp.mesh_query_ray(scene.mesh, p, wi, RAY_FAR)
         if not q.result:
-            if scene.env_present != 0:
-                mis = power_heuristic(pdf_bsdf, env_pdf(scene, wi))
-                radiance = radiance + wp.cw_mul(throughput, env_radiance(scene, wi)) * mis
-            if in_sun_cone(scene, wi):
-                mis = power_heuristic(pdf_bsdf, scene.sun_pdf)
-                radiance = radiance + wp.cw_mul(throughput, scene.sun_radiance) * mis
+            radiance = add_escaped_light(scene, radiance, throughput, wi, pdf_bsdf)
             break
         tri = q.face
         bary_u = q.u
@@ -190,15 +173,89 @@ def trace_from_hit(
         x = p + wi * q.t
         le = surface_emission(scene, tri)
         if max3(le) > 0.0:
-            cos_l = wp.abs(wp.dot(ng, wi))
-            mis = float(1.0)
-            if cos_l > 0.0:
-                pdf_light = emitter_pdf_area(scene, tri) * q.t * q.t / cos_l
-                mis = power_heuristic(pdf_bsdf, pdf_light)
-            radiance = radiance + wp.cw_mul(throughput, le) * mis
+            radiance = radiance + wp.cw_mul(throughput, le) * emission_weight(scene, tri, ng, wi, q.t, pdf_bsdf)
         wo = -wi
         depth += 1
     return wp.vec4(radiance[0], radiance[1], radiance[2], float(segments))
+
+
+@wp.func
+def store_light_sample(sample: LightSample, to_local: wp.mat33, slot: int, directions: wp.array(dtype=wp.vec3),
+                       values: wp.array(dtype=wp.vec3)) -> int:
+    """Write ``sample`` (its direction turned to the volume frame) at ``slot`` of the light buffers; returns its
+    shadow rays."""
+    directions[slot] = to_local * sample.direction
+    values[slot] = sample.value
+    return sample.segments
+
+
+@wp.func
+def probe_light_samples(scene: SceneData, origin: wp.vec3, key: wp.uint32, to_local: wp.mat33, ray_epsilon: float,
+                        has_geometry: bool, slot: int, directions: wp.array(dtype=wp.vec3),
+                        values: wp.array(dtype=wp.vec3)) -> int:
+    """One sample of each light type seen from the probe (vertex 0), MIS against the ray directions, stored at
+    ``slot .. slot + 2`` (emitters, environment, sun); returns the shadow rays traced."""
+    one = wp.vec3(1.0)
+    no_normal = wp.vec3(0.0)
+    emitter = no_light_sample()
+    if has_geometry and scene.emitter_count > 0:
+        emitter = sample_emitter_light(scene, origin, no_normal, False, one, UNIFORM_SPHERE_PDF,
+                                       random_uniform3(key, 0), ray_epsilon)
+    environment = no_light_sample()
+    if scene.env_present != 0:
+        environment = sample_distant_light(scene, LIGHT_ENVIRONMENT, origin, no_normal, False, one,
+                                           UNIFORM_SPHERE_PDF, random_uniform2(key, 3), has_geometry)
+    sun = no_light_sample()
+    if scene.sun_present != 0:
+        sun = sample_distant_light(scene, LIGHT_SUN, origin, no_normal, False, one, UNIFORM_SPHERE_PDF,
+                                   random_uniform2(key, 5), has_geometry)
+    segments = store_light_sample(emitter, to_local, slot, directions, values)
+    segments += store_light_sample(environment, to_local, slot + 1, directions, values)
+    return segments + store_light_sample(sun, to_local, slot + 2, directions, values)
+
+
+@wp.struct
+class ProbeRay:
+    """What one probe ray found: radiance along it, hit distance (clamped), back-face flag, segments traced."""
+
+    radiance: wp.vec3
+    distance: float
+    backface: int
+    segments: int
+
+
+@wp.func
+def trace_probe_ray(scene: SceneData, origin: wp.vec3, w: wp.vec3, max_distance: float, seed: int, probe: int,
+                    pass_index: int, ray: int, bounces: int, rr_start: int, ray_epsilon: float) -> ProbeRay:
+    """Probe ray ``w``: emission at its first hit and the path traced on from there (:func:`trace_from_hit`), or
+    the sky it escapes to, each MIS weighted against light sampling."""
+    out = sky_probe_ray(scene, w, max_distance)
+    hit = wp.mesh_query_ray(scene.mesh, origin, w, RAY_FAR)
+    if not hit.result:
+        return out
+    out.distance = wp.min(hit.t, max_distance)
+    if hit.sign < 0.0:
+        out.backface = 1
+    le = wp.vec3(0.0)
+    emitted = surface_emission(scene, hit.face)
+    if max3(emitted) > 0.0:
+        le = emitted * emission_weight(scene, hit.face, hit.normal, w, hit.t, UNIFORM_SPHERE_PDF)
+    result = trace_from_hit(scene, origin + w * hit.t, hit.normal, hit.face, hit.u, hit.v, -w, seed, probe,
+                            pass_index, ray, bounces, rr_start, ray_epsilon)
+    out.radiance = le + wp.vec3(result[0], result[1], result[2])
+    out.segments = 1 + int(result[3])
+    return out
+
+
+@wp.func
+def sky_probe_ray(scene: SceneData, w: wp.vec3, max_distance: float) -> ProbeRay:
+    """Probe ray ``w`` that meets no geometry: the environment and sun along it, MIS weighted."""
+    out = ProbeRay()
+    out.radiance = add_escaped_light(scene, wp.vec3(0.0), wp.vec3(1.0), w, UNIFORM_SPHERE_PDF)
+    out.distance = max_distance
+    out.backface = 0
+    out.segments = 1
+    return out
 
 
 @functools.lru_cache(maxsize=None)
@@ -260,90 +317,17 @@ def trace_kernel(has_geometry: bool):
         w = wp.normalize(grid_rotation * d_local)
         directions[tid] = d_local
         key = random_key(seed, probe, pass_index, ray, 0)
-        segs = int(1)
-
-        # light sampling at the probe (vertex 0), MIS against the ray directions
-        zero = wp.vec3(0.0)
-        lbase = 3 * tid
-        light_directions[lbase + 0] = wp.vec3(0.0, 0.0, 1.0)
-        light_values[lbase + 0] = zero
+        light_segments = probe_light_samples(scene, origin, key, to_local, ray_epsilon, HAS_GEOMETRY, 3 * tid,
+                                             light_directions, light_values)
         if wp.static(HAS_GEOMETRY):
-            if scene.emitter_count > 0:
-                es = emitter_sample(scene, random_uniform(key, 0), random_uniform(key, 1), random_uniform(key, 2))
-                to_light = es.point - origin
-                dist2 = wp.dot(to_light, to_light)
-                if es.pdf_area > 0.0 and dist2 > 4.0 * ray_epsilon * ray_epsilon:
-                    dist = wp.sqrt(dist2)
-                    wl = to_light / dist
-                    cos_l = wp.abs(wp.dot(es.normal, wl))
-                    if cos_l > 0.0:
-                        segs += 1
-                        light_directions[lbase + 0] = to_local * wl
-                        if not wp.mesh_query_ray_anyhit(scene.mesh, origin, wl, dist - 2.0 * ray_epsilon):
-                            pdf_light = es.pdf_area * dist2 / cos_l
-                            mis = power_heuristic(pdf_light, UNIFORM_SPHERE_PDF)
-                            light_values[lbase + 0] = es.radiance * (mis / pdf_light)
-        light_directions[lbase + 1] = wp.vec3(0.0, 0.0, 1.0)
-        light_values[lbase + 1] = zero
-        if scene.env_present != 0:
-            ds = env_sample(scene, random_uniform(key, 3), random_uniform(key, 4))
-            if ds.pdf > 0.0:
-                light_directions[lbase + 1] = to_local * ds.direction
-                visible = True
-                if wp.static(HAS_GEOMETRY):
-                    segs += 1
-                    visible = not wp.mesh_query_ray_anyhit(scene.mesh, origin, ds.direction, RAY_FAR)
-                if visible:
-                    mis = power_heuristic(ds.pdf, UNIFORM_SPHERE_PDF)
-                    light_values[lbase + 1] = env_radiance(scene, ds.direction) * (mis / ds.pdf)
-        light_directions[lbase + 2] = wp.vec3(0.0, 0.0, 1.0)
-        light_values[lbase + 2] = zero
-        if scene.sun_present != 0:
-            ss = sun_sample(scene, random_uniform(key, 5), random_uniform(key, 6))
-            if ss.pdf > 0.0:
-                light_directions[lbase + 2] = to_local * ss.direction
-                visible = True
-                if wp.static(HAS_GEOMETRY):
-                    segs += 1
-                    visible = not wp.mesh_query_ray_anyhit(scene.mesh, origin, ss.direction, RAY_FAR)
-                if visible:
-                    mis = power_heuristic(ss.pdf, UNIFORM_SPHERE_PDF)
-                    light_values[lbase + 2] = scene.sun_radiance * (mis / ss.pdf)
-
-        # the ray itself
-        le = wp.vec3(0.0)
-        dist = max_distance
-        back = int(0)
-        escaped = True
-        if wp.static(HAS_GEOMETRY):
-            hit = wp.mesh_query_ray(scene.mesh, origin, w, RAY_FAR)
-            if hit.result:
-                escaped = False
-                dist = wp.min(hit.t, max_distance)
-                if hit.sign < 0.0:
-                    back = 1
-                emitted = surface_emission(scene, hit.face)
-                if max3(emitted) > 0.0:
-                    cos_l = wp.abs(wp.dot(hit.normal, w))
-                    mis = float(1.0)
-                    if cos_l > 0.0:
-                        pdf_light = emitter_pdf_area(scene, hit.face) * hit.t * hit.t / cos_l
-                        mis = power_heuristic(UNIFORM_SPHERE_PDF, pdf_light)
-                    le = emitted * mis
-                x = origin + w * hit.t
-                result = trace_from_hit(scene, x, hit.normal, hit.face, hit.u, hit.v, -w, seed, probe, pass_index,
-                                        ray, bounces, rr_start, ray_epsilon)
-                le = le + wp.vec3(result[0], result[1], result[2])
-                segs += int(result[3])
-        if escaped:
-            if scene.env_present != 0:
-                le = env_radiance(scene, w) * power_heuristic(UNIFORM_SPHERE_PDF, env_pdf(scene, w))
-            if in_sun_cone(scene, w):
-                le = le + scene.sun_radiance * power_heuristic(UNIFORM_SPHERE_PDF, scene.sun_pdf)
-        radiance[tid] = le
-        distance[tid] = dist
-        backface[tid] = back
-        segments[tid] = segs
+            found = trace_probe_ray(scene, origin, w, max_distance, seed, probe, pass_index, ray, bounces, rr_start,
+                                    ray_epsilon)
+        else:
+            found = sky_probe_ray(scene, w, max_distance)
+        radiance[tid] = found.radiance
+        distance[tid] = found.distance
+        backface[tid] = found.backface
+        segments[tid] = light_segments + found.segments
 
     name = "bake_trace_geometry" if HAS_GEOMETRY else "bake_trace_sky"
     return wp.kernel(trace, module="unique", enable_backward=False, name=name)

@@ -31,7 +31,9 @@ import functools
 
 import warp as wp
 
-from .interpolate import VolumeData, corner_weights_func, query_directions, vec8f
+from .blend_weights import corner_weights_func
+from .interpolate import query_directions
+from .lattice import VolumeData, vec8f
 from .octahedral import octahedral_decode
 from .sh import sh_irradiance_rgb_func, sh_vector_type
 

@@ -26,7 +26,8 @@ import functools
 
 import warp as wp
 
-from .interpolate import VolumeData, corner_weights_local, vec8f, vec8i
+from .blend_weights import corner_weights_local
+from .lattice import VolumeData, vec8f, vec8i
 
 wp.set_module_options({"enable_backward": False})
 

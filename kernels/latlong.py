@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-PI = wp.constant(3.14159265358979323846)
-TWO_PI = wp.constant(6.28318530717958647692)
+from .sampling import PI, TWO_PI
 
 
 @wp.func

@@ -22,7 +22,9 @@ import functools
 
 import warp as wp
 
-from .interpolate import VolumeData, corner_weights, lobe_vector
+from .blend_weights import corner_weights
+from .interpolate import lobe_vector
+from .lattice import VolumeData
 from .scene import SceneData, env_radiance, sun_radiance, texture_at, triangle_normal
 from .shade import GLOSSY_ZONAL, MODE_DIFFUSE, MODE_FULL, MODE_GLOSSY, MODE_IRRADIANCE, ShadeTables, shade_point_func
 from .sh import sh_basis_func

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import warp as wp
 
+from .random import GOLDEN_U32
+
 PI = wp.constant(3.14159265358979323846)
 TWO_PI = wp.constant(6.28318530717958647692)
 INV_PI = wp.constant(0.31830988618379067154)
 #: ``2**-32``: the golden-ratio fraction ``frac(i / phi)`` in 32-bit fixed point.
 _INV_2_32 = wp.constant(2.3283064365386963e-10)
-_GOLDEN_U32 = wp.constant(wp.uint32(2654435769))
 
 
 @wp.func
@@ -25,7 +26,7 @@ def spherical_fibonacci(index: int, count: int) -> wp.vec3:
     """
     z = 1.0 - (2.0 * float(index) + 1.0) / float(count)
     r = wp.sqrt(wp.max(0.0, 1.0 - z * z))
-    frac = float(wp.uint32(index) * _GOLDEN_U32) * _INV_2_32
+    frac = float(wp.uint32(index) * GOLDEN_U32) * _INV_2_32
     phi = TWO_PI * frac
     return wp.vec3(r * wp.cos(phi), r * wp.sin(phi), z)
 

@@ -1,9 +1,9 @@
 """The scene on a Warp device: one struct every bake kernel takes, and the light functions.
 
-``Scene.to_warp(device)`` (or :func:`upload_scene`) returns a :class:`WarpScene` that keeps
-the ``wp.Mesh`` and every array alive; pass ``warp_scene.data`` (a :class:`SceneData`) to
-kernels. One kernel handles every scene: the environment and the sun are present or not by
-a flag, and the emitter list may be empty (``emitter_count == 0``).
+:func:`shprobe.scene.device.upload_scene` (or ``Scene.to_warp(device)``) fills a
+:class:`SceneData` and keeps its arrays alive; kernels take ``warp_scene.data``. One kernel
+handles every scene: the environment and the sun are present or not by a flag, and the
+emitter list may be empty (``emitter_count == 0``).
 
 ``SceneData`` fields
 --------------------
@@ -55,7 +55,11 @@ its ``uv``; ``bary_u, bary_v`` are ``wp.mesh_query_ray``'s, the weights of corne
 ``texture_sample(scene, texture, uv)`` (bilinear, REPEAT), ``surface_emission(scene, tri)``,
 ``triangle_normal(scene, tri)``; ``cdf_search(cdf, offset, n, u) -> int``,
 ``cdf_search_row`` and ``cdf_fraction`` for piecewise-constant tables (frames around a normal
-are in :mod:`shprobe.kernels.sampling`). :mod:`shprobe.kernels.lights` re-exports the light ones.
+are in :mod:`shprobe.kernels.sampling`). Light seen from a point (a probe or a path vertex),
+each MIS weighted against the other strategy: ``sample_emitter_light`` and
+``sample_distant_light`` (one :class:`LightSample` of the emitters, or of the environment or
+sun), ``add_escaped_light`` (what a ray leaving the scene sees) and ``emission_weight`` (an
+emitter hit by a ray).
 
 Precision: tables are float32 here and float64 in numpy, so a uniform within ~1e-7 of a
 CDF edge may pick the neighbouring bin; ``in_sun_cone`` compares float32 cosines, which
@@ -64,17 +68,15 @@ resolves the real sun's cone (``1 - cos = 1.07e-5``) to about 1 %.
 
 from __future__ import annotations
 
-import numpy as np
 import warp as wp
 
-from .latlong import TWO_PI, direction_to_latlong
+from .latlong import direction_to_latlong
+from .sampling import TWO_PI, power_heuristic
 
 __all__ = [
     "SceneData",
     "DirectionSample",
     "EmitterSample",
-    "WarpScene",
-    "upload_scene",
     "env_radiance",
     "env_sample",
     "env_pdf",
@@ -90,6 +92,13 @@ __all__ = [
     "surface_emission",
     "triangle_normal",
     "cdf_search",
+    "cdf_search_row",
+    "cdf_fraction",
+    "LightSample",
+    "sample_emitter_light",
+    "sample_distant_light",
+    "add_escaped_light",
+    "emission_weight",
 ]
 
 
@@ -426,171 +435,125 @@ def emitter_pdf_area(scene: SceneData, tri: int) -> float:
     return scene.triangle_pdf_area[tri]
 
 
-class WarpScene:
-    """A scene on a Warp device: keeps the ``wp.Mesh`` and arrays alive.
+# --------------------------------------------------------------------------------------
+# light seen from a point: one sample per light type, and what a ray that leaves the scene
+# sees, each weighted by the power heuristic against the other strategy's direction density
 
-    ``.data`` is the :class:`SceneData` to pass to kernels, ``.mesh`` the ``wp.Mesh``,
-    ``.device`` the device, ``.scene`` the host :class:`shprobe.scene.Scene`.
-    """
-
-    def __init__(self, scene, device, *, bvh_constructor: str = "sah", leaf_size: int | None = None):
-        from shprobe._arrays import resolve_device
-        from shprobe.errors import InvalidArgumentError
-
-        device = resolve_device(device)
-        if scene.triangle_count < 1:  # a zero-triangle wp.Mesh corrupts Warp's CUDA allocator
-            raise InvalidArgumentError("scene", "has no triangles; refusing to build an empty wp.Mesh")
-        if bvh_constructor not in ("sah", "median", "lbvh"):
-            raise InvalidArgumentError("bvh_constructor", f"must be sah, median or lbvh, got {bvh_constructor!r}")
-        if leaf_size is not None and int(leaf_size) < 1:
-            raise InvalidArgumentError("leaf_size", f"must be at least 1, got {leaf_size}")
-        if bvh_constructor == "lbvh" and device.is_cpu:
-            bvh_constructor = "sah"  # Warp has no CPU LBVH builder and would warn
-        self.scene = scene
-        self.device = device
-        self.bvh_constructor = bvh_constructor
-        self.leaf_size = leaf_size
-
-        def arr(a, dtype):
-            return wp.array(np.ascontiguousarray(a), dtype=dtype, device=device)
-
-        f32 = np.float32
-        self.positions = arr(scene.positions.astype(f32), wp.vec3)
-        self.indices = arr(scene.indices.astype(np.int32).reshape(-1), wp.int32)
-        self.mesh = wp.Mesh(
-            points=self.positions,
-            indices=self.indices,
-            bvh_constructor=bvh_constructor,
-            bvh_leaf_size=None if leaf_size is None else int(leaf_size),
-        )
-        self.material_ids = arr(scene.material_ids.astype(np.int32), wp.int32)
-        self.albedo = arr(np.array([m.diffuse_albedo for m in scene.materials], dtype=f32), wp.vec3)
-        self.emission = arr(np.array([m.emission for m in scene.materials], dtype=f32), wp.vec3)
-        self._upload_textures(scene, arr)
-
-        d = SceneData()
-        d.mesh = self.mesh.id
-        d.positions = self.positions
-        d.indices = self.indices
-        d.triangle_count = scene.triangle_count
-        d.material_ids = self.material_ids
-        d.albedo = self.albedo
-        d.emission = self.emission
-        d.albedo_factor = self.albedo_factor
-        d.material_texture = self.material_texture
-        d.texture_offset = self.texture_offset
-        d.texture_width = self.texture_width
-        d.texture_height = self.texture_height
-        d.texels = self.texels
-        d.uvs = self.uvs
-
-        env = scene.environment
-        if env is not None:
-            d.env_present = 1
-            image = env.image.astype(f32)
-            marginal, conditional, pdf, cos_edges = env.marginal_cdf, env.conditional_cdf, env.pdf_table, env.cos_edges
-            d.env_intensity = float(env.intensity)
-            d.env_cos_rot = float(np.cos(env.rotation))
-            d.env_sin_rot = float(np.sin(env.rotation))
-        else:
-            d.env_present = 0
-            image = np.zeros((1, 1, 3), f32)
-            marginal = np.array([0.0, 1.0])
-            conditional = np.array([[0.0, 1.0]])
-            pdf = np.full((1, 1), 1.0 / (4.0 * np.pi))
-            cos_edges = np.array([1.0, -1.0])
-            d.env_intensity = 0.0
-            d.env_cos_rot = 1.0
-            d.env_sin_rot = 0.0
-        self.env_image = arr(image, wp.vec3)
-        self.env_marginal_cdf = arr(marginal.astype(f32), float)
-        self.env_conditional_cdf = arr(conditional.astype(f32), float)
-        self.env_pdf = arr(pdf.astype(f32), float)
-        self.env_cos_edges = arr(cos_edges.astype(f32), float)
-        d.env_image = self.env_image
-        d.env_width = int(image.shape[1])
-        d.env_height = int(image.shape[0])
-        d.env_marginal_cdf = self.env_marginal_cdf
-        d.env_conditional_cdf = self.env_conditional_cdf
-        d.env_pdf = self.env_pdf
-        d.env_cos_edges = self.env_cos_edges
-
-        sun = scene.sun
-        if sun is not None:
-            t, b, n = sun.frame
-            d.sun_present = 1
-            d.sun_direction = wp.vec3(*n.astype(f32))
-            d.sun_radiance = wp.vec3(*sun.radiance.astype(f32))
-            d.sun_cos_half = float(sun.cos_half_angle)
-            d.sun_one_minus_cos = float(sun.one_minus_cos_half_angle)
-            d.sun_pdf = float(1.0 / sun.solid_angle)
-            d.sun_tangent = wp.vec3(*t.astype(f32))
-            d.sun_bitangent = wp.vec3(*b.astype(f32))
-        else:
-            d.sun_present = 0
-            d.sun_direction = wp.vec3(0.0, 1.0, 0.0)
-            d.sun_radiance = wp.vec3(0.0)
-            d.sun_cos_half = 2.0  # no direction is inside
-            d.sun_one_minus_cos = 0.0
-            d.sun_pdf = 0.0
-            d.sun_tangent = wp.vec3(1.0, 0.0, 0.0)
-            d.sun_bitangent = wp.vec3(0.0, 0.0, -1.0)
-
-        em = scene.emitters
-        d.emitter_count = len(em)
-        if len(em):
-            tris, cdf, pdf_area = em.triangles, em.cdf_with_zero, em.pdf_area_of_emitter
-        else:
-            tris, cdf, pdf_area = np.zeros(1, np.int32), np.array([0.0, 1.0]), np.zeros(1)
-        self.emitter_triangles = arr(tris.astype(np.int32), wp.int32)
-        self.emitter_cdf = arr(cdf.astype(f32), float)
-        self.emitter_pdf_area = arr(pdf_area.astype(f32), float)
-        self.triangle_pdf_area = arr(em.pdf_area_by_triangle.astype(f32), float)
-        d.emitter_triangles = self.emitter_triangles
-        d.emitter_cdf = self.emitter_cdf
-        d.emitter_pdf_area = self.emitter_pdf_area
-        d.triangle_pdf_area = self.triangle_pdf_area
-        d.emitter_total_weight = float(em.total_weight)
-        self.data = d
-
-    def _upload_textures(self, scene, arr) -> None:
-        """The texture arrays of :class:`SceneData` (one-entry dummies when no material is textured)."""
-        textures = scene.textures
-        index = {id(t): k for k, t in enumerate(textures)}
-        mats = scene.materials
-        self.albedo_factor = arr(np.array([m.albedo_factor for m in mats], dtype=np.float32), wp.vec3)
-        self.material_texture = arr(np.array([index.get(id(m.texture), -1) for m in mats], np.int32), wp.int32)
-        if textures:
-            sizes = np.array([t.width * t.height for t in textures], np.int64)
-            offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-            if int(sizes.sum()) >= 2**31:
-                from shprobe.errors import InvalidArgumentError
-
-                raise InvalidArgumentError("scene", "its textures hold 2**31 texels or more; too many to upload")
-            texels = np.concatenate([t.image.reshape(-1, 3) for t in textures])
-            widths = [t.width for t in textures]
-            heights = [t.height for t in textures]
-            uvs = scene.uvs.reshape(-1, 2)
-        else:
-            offsets, widths, heights = [0], [1], [1]
-            texels, uvs = np.zeros((1, 3)), np.zeros((1, 2))
-        self.texture_offset = arr(np.asarray(offsets, np.int32), wp.int32)
-        self.texture_width = arr(np.asarray(widths, np.int32), wp.int32)
-        self.texture_height = arr(np.asarray(heights, np.int32), wp.int32)
-        self.texels = arr(np.asarray(texels, np.float32), wp.vec3)
-        self.uvs = arr(np.asarray(uvs, np.float32), wp.vec2)
-
-    @property
-    def triangle_count(self) -> int:
-        return self.scene.triangle_count
-
-    def __repr__(self) -> str:
-        return (
-            f"WarpScene({self.scene.name!r}, triangles={self.triangle_count}, device={self.device}, "
-            f"bvh={self.bvh_constructor})"
-        )
+#: Which distant light :func:`sample_distant_light` samples.
+LIGHT_ENVIRONMENT = wp.constant(0)
+LIGHT_SUN = wp.constant(1)
+#: Farther than any scene: ``max_t`` of rays that may escape.
+RAY_FAR = wp.constant(1.0e30)
 
 
-def upload_scene(scene, device=None, *, bvh_constructor: str = "sah", leaf_size: int | None = None) -> WarpScene:
-    """Upload a :class:`shprobe.scene.Scene` to ``device``: a :class:`WarpScene`."""
-    return WarpScene(scene, device, bvh_constructor=bvh_constructor, leaf_size=leaf_size)
+@wp.struct
+class LightSample:
+    """A light sample seen from a point: world direction, ``f L_e cos w / pdf`` (zero where occluded), shadow rays."""
+
+    direction: wp.vec3
+    value: wp.vec3
+    segments: int
+
+
+@wp.func
+def no_light_sample() -> LightSample:
+    """The sample of an absent light: zero along +z, no shadow ray."""
+    out = LightSample()
+    out.direction = wp.vec3(0.0, 0.0, 1.0)
+    out.value = wp.vec3(0.0)
+    out.segments = 0
+    return out
+
+
+@wp.func
+def receiver_cosine(n: wp.vec3, at_surface: bool, d: wp.vec3) -> float:
+    """``cos`` between the normal and ``d`` at a surface; 1 at a probe, which sees every way."""
+    if at_surface:
+        return wp.dot(n, d)
+    return 1.0
+
+
+@wp.func
+def sample_emitter_light(scene: SceneData, p: wp.vec3, n: wp.vec3, at_surface: bool, f_scale: wp.vec3,
+                         other_pdf: float, u: wp.vec3, ray_epsilon: float) -> LightSample:
+    """One emitter sample seen from ``p`` (uniforms ``u``), MIS against direction density ``other_pdf``
+    (times ``cos`` at a surface of normal ``n``); ``f_scale``: throughput times BSDF (1 at a probe)."""
+    out = no_light_sample()
+    es = emitter_sample(scene, u[0], u[1], u[2])
+    to_light = es.point - p
+    dist2 = wp.dot(to_light, to_light)
+    if es.pdf_area > 0.0 and dist2 > 4.0 * ray_epsilon * ray_epsilon:
+        dist = wp.sqrt(dist2)
+        wl = to_light / dist
+        cos_x = receiver_cosine(n, at_surface, wl)
+        cos_l = wp.abs(wp.dot(es.normal, wl))
+        if cos_x > 0.0 and cos_l > 0.0:
+            out.direction = wl
+            out.segments = 1
+            if not wp.mesh_query_ray_anyhit(scene.mesh, p, wl, dist - 2.0 * ray_epsilon):
+                pdf_light = es.pdf_area * dist2 / cos_l
+                pdf_other = other_pdf
+                if at_surface:
+                    pdf_other = cos_x * other_pdf
+                mis = power_heuristic(pdf_light, pdf_other)
+                out.value = wp.cw_mul(f_scale, es.radiance) * (cos_x * mis / pdf_light)
+    return out
+
+
+@wp.func
+def distant_light_direction(scene: SceneData, light: int, u: wp.vec2) -> DirectionSample:
+    """:func:`env_sample` or :func:`sun_sample`, by ``light``."""
+    if light == LIGHT_ENVIRONMENT:
+        return env_sample(scene, u[0], u[1])
+    return sun_sample(scene, u[0], u[1])
+
+
+@wp.func
+def sample_distant_light(scene: SceneData, light: int, p: wp.vec3, n: wp.vec3, at_surface: bool, f_scale: wp.vec3,
+                         other_pdf: float, u: wp.vec2, occluders: bool) -> LightSample:
+    """One sample of the environment or the sun (``light``) seen from ``p``, as :func:`sample_emitter_light`;
+    ``occluders``: test the mesh (False: a sky-only scene)."""
+    out = no_light_sample()
+    ds = distant_light_direction(scene, light, u)
+    cos_x = receiver_cosine(n, at_surface, ds.direction)
+    if cos_x > 0.0 and ds.pdf > 0.0:
+        out.direction = ds.direction
+        visible = True
+        if occluders:
+            out.segments = 1
+            visible = not wp.mesh_query_ray_anyhit(scene.mesh, p, ds.direction, RAY_FAR)
+        if visible:
+            pdf_other = other_pdf
+            if at_surface:
+                pdf_other = cos_x * other_pdf
+            mis = power_heuristic(ds.pdf, pdf_other)
+            le = scene.sun_radiance
+            if light == LIGHT_ENVIRONMENT:
+                le = env_radiance(scene, ds.direction)
+            out.value = wp.cw_mul(f_scale, le) * (cos_x * mis / ds.pdf)
+    return out
+
+
+@wp.func
+def add_escaped_light(scene: SceneData, radiance: wp.vec3, throughput: wp.vec3, d: wp.vec3,
+                      pdf_dir: float) -> wp.vec3:
+    """``radiance`` plus ``throughput`` times the environment and sun seen along ``d`` by a ray that left the
+    scene, drawn with solid-angle density ``pdf_dir``, MIS weighted against light sampling."""
+    out = radiance
+    if scene.env_present != 0:
+        out = out + wp.cw_mul(throughput, env_radiance(scene, d)) * power_heuristic(pdf_dir, env_pdf(scene, d))
+    if in_sun_cone(scene, d):
+        out = out + wp.cw_mul(throughput, scene.sun_radiance) * power_heuristic(pdf_dir, scene.sun_pdf)
+    return out
+
+
+@wp.func
+def emission_weight(scene: SceneData, tri: int, ng: wp.vec3, d: wp.vec3, t: float, pdf_dir: float) -> float:
+    """MIS weight of the emission a ray along ``d`` of solid-angle density ``pdf_dir`` finds at distance ``t`` on
+    triangle ``tri`` (normal ``ng``), against emitter sampling."""
+    cos_l = wp.abs(wp.dot(ng, d))
+    mis = float(1.0)
+    if cos_l > 0.0:
+        pdf_light = emitter_pdf_area(scene, tri) * t * t / cos_l
+        mis = power_heuristic(pdf_dir, pdf_light)
+    return mis

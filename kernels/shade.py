@@ -30,8 +30,9 @@ import warp as wp
 
 from .brdf import reflect
 from .dfg import MIN_N_DOT_V, table_position
-from .interpolate import (VolumeData, blend2_func, blend3_func, blend_func, corner_weights_local, lobe_vector, vec8f,
-                          vec8i)
+from .blend_weights import corner_weights_local
+from .interpolate import blend2_func, blend3_func, blend_func, lobe_vector
+from .lattice import VolumeData, vec8f, vec8i
 from .rotation import rotate_pair_func
 from .sampling import orthonormal_frame_t
 from .sh import sh_basis_func, sh_vector_type

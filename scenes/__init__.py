@@ -57,7 +57,7 @@ def load(name: str, **kwargs):
 
 def resolve(spec: str | os.PathLike, **kwargs):
     """A scene from a built-in name or a path (mesh file or manifest); a name wins only when no such file exists."""
-    from shprobe.loaders import load_scene
+    from shprobe.scene import load_scene
 
     if is_builtin(spec) and not Path(spec).exists():
         return load(spec, **kwargs)

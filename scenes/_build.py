@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shprobe.loaders import MeshPart, scene_from_parts
-from shprobe.scene import EnvironmentLight, Material, Scene, Sun
+from shprobe.scene import EnvironmentLight, Material, MeshPart, Scene, Sun, scene_from_parts
 
 __all__ = ["Builder", "quad_facing", "box_faces"]
 

@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from shprobe.errors import InvalidArgumentError
-from shprobe.loaders import scene_from_parts, MeshPart
-from shprobe.scene import Material, Scene
+from shprobe.scene import Material, MeshPart, Scene, scene_from_parts
 
 from ._build import box_faces
 from .skies import procedural_sky_and_sun

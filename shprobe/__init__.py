@@ -7,6 +7,8 @@ The conventions (frame, SH basis, lat-long mapping) are in :mod:`shprobe.convent
 
 from __future__ import annotations
 
+import importlib
+
 __version__ = "0.1.0"
 
 from . import conventions, sh
@@ -21,21 +23,31 @@ from .errors import (
     VolumeFormatError,
 )
 from .imageio import read_exr, write_exr, write_png
-from .loaders import load_scene
-from .scene import EnvironmentLight, Material, Scene, Sun
+from .scene import EnvironmentLight, Material, Scene, Sun, load_scene
 from . import scenes
 from .camera import Camera
 from . import reference
 from .grid import ProbeGrid, ProbeLayout
 from .adaptive import AdaptiveGrid, PlacementOptions
 from .volume import ProbeVolume, VolumeEncodeOptions, encode_volume
-from .bake import BakeSettings, bake
+from .bake import BakeRuntime, BakeSettings, bake
+from .blend import BlendOptions
 from . import query
+from .query import QueryLayout, irradiance
 from .shade import GlossyModel, ShadeMode, shade
-from .validate import ValidateSettings, ValidationResult, validate
+from .validation import ValidateSettings, ValidationResult, validate
 from .fit import FitOptions, fit
-from .validation.points import sample_points
+from .points import sample_points
 from . import convert, encodings, export, glossy
+
+
+
+def __getattr__(name: str):
+    # shprobe.loaders, the deprecated alias module of shprobe.scene, stays an attribute for one release
+    if name == "loaders":
+        return importlib.import_module(f"{__name__}.loaders")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "__version__",
@@ -68,8 +80,12 @@ __all__ = [
     "encode_volume",
     "VolumeEncodeOptions",
     "BakeSettings",
+    "BakeRuntime",
     "bake",
     "query",
+    "irradiance",
+    "BlendOptions",
+    "QueryLayout",
     "shade",
     "GlossyModel",
     "ShadeMode",

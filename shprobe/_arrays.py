@@ -8,16 +8,22 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Sequence
+from enum import Enum
+from typing import Any, Sequence, TypeVar, Union
 
 import numpy as np
 import warp as wp
+from numpy.typing import DTypeLike
 
 from .errors import DeviceError, InvalidArgumentError
+from .kernels import checks
 
 __all__ = [
+    "DeviceLike",
     "resolve_device",
+    "launch_device",
     "check_array",
     "check_directions",
     "device_vec3_view",
@@ -26,6 +32,11 @@ __all__ = [
     "cpu_thread_count",
     "launch_split",
 ]
+
+#: What a ``device=`` argument takes: None (the CPU, or where the inputs lie), a name or a Warp device.
+DeviceLike = Union[str, wp.Device, None]
+
+_E = TypeVar("_E", bound=Enum)
 
 _initialised = False
 
@@ -47,8 +58,6 @@ def _init() -> None:
 def _init_without_native_warnings() -> None:
     """``wp.init()`` with stderr closed: Warp's native code prints the missing-CUDA-driver
     warning unconditionally, which only clutters a CPU machine's command line."""
-    import sys
-
     sys.stderr.flush()
     saved = os.dup(2)
     try:
@@ -60,7 +69,7 @@ def _init_without_native_warnings() -> None:
         os.close(saved)
 
 
-def resolve_device(device: Any = None) -> wp.context.Device:
+def resolve_device(device: DeviceLike = None) -> wp.context.Device:
     """A Warp device from ``None`` (CPU), a name (``"cpu"``, ``"cuda"``, ``"cuda:1"``) or a device."""
     _init()
     if device is None:
@@ -78,11 +87,20 @@ def is_warp_array(x: Any) -> bool:
     return isinstance(x, wp.array)
 
 
+def launch_device(device: DeviceLike, *inputs: Any) -> wp.context.Device:
+    """The Warp device of a call: ``device``, else that of the first Warp array among ``inputs``, else the CPU."""
+    if device is None:
+        for x in inputs:
+            if is_warp_array(x):
+                return resolve_device(x.device)
+    return resolve_device(device)
+
+
 #: Largest magnitude of a point or direction component: its square stays finite in float32.
 FLOAT32_SAFE = 1.0e18
 
 
-def as_enum(cls, value, name: str):
+def as_enum(cls: type[_E], value: _E | str, name: str) -> _E:
     """``value`` as a member of the enum ``cls`` (a member, or its value, case-insensitive), or one clear
     :class:`InvalidArgumentError` naming the argument ``name`` and the choices."""
     try:
@@ -97,7 +115,7 @@ def check_array(
     *,
     ndim: int | None = None,
     shape: Sequence[int | None] | None = None,
-    dtype=np.float64,
+    dtype: DTypeLike = np.float64,
     finite: bool = True,
     nonempty: bool = False,
     bounded: bool = False,
@@ -144,7 +162,7 @@ def check_array(
     return a
 
 
-def check_directions(name: str, x: Any, *, normalize: bool = True, dtype=np.float64) -> np.ndarray:
+def check_directions(name: str, x: Any, *, normalize: bool = True, dtype: DTypeLike = np.float64) -> np.ndarray:
     """``[N, 3]`` directions, finite and non-zero; unit length if ``normalize``."""
     d = check_array(name, x, shape=(None, 3), dtype=np.float64)
     with np.errstate(over="ignore"):  # an overflowing row is handled just below
@@ -164,8 +182,6 @@ def check_device_array(name: str, x: wp.array, *, nonzero: bool = False, lo: flo
     """``x`` (a float32 ``vec3`` or scalar Warp array) checked where it lies, as the host checks do:
     finite, rows of length at least 1e-12 with ``nonzero``, every value in ``[lo, hi]``. One
     small kernel and a 12-byte read-back; no copy of the data."""
-    from .kernels import checks
-
     count = x.shape[0]
     if count == 0:
         return x
@@ -199,7 +215,7 @@ def device_vec3_view(x: Any, device: wp.context.Device) -> wp.array | None:
     return None
 
 
-def to_warp(x: Any, dtype, device: wp.context.Device) -> wp.array:
+def to_warp(x: Any, dtype: Any, device: wp.context.Device) -> wp.array:
     """A Warp array of ``dtype`` on ``device``; a matching Warp array passes through uncopied."""
     if is_warp_array(x):
         if x.device == device and x.dtype == dtype:
@@ -225,7 +241,7 @@ def cpu_thread_count(threads: int | None = None) -> int:
 
 
 def launch_split(
-    kernel,
+    kernel: wp.Kernel,
     dim: int,
     inputs: Sequence[Any],
     outputs: Sequence[Any] = (),

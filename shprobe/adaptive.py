@@ -43,43 +43,35 @@ the longest extent (twice the uniform default's spacing), ``min_spacing`` an eig
 
 from __future__ import annotations
 
-import heapq
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.ndimage import maximum_filter
+from numpy.typing import ArrayLike
 
+from .adaptive_octree import (CORNER_OFFSETS, HALVE_FRACTION, LEVEL_SLACK, MAX_LEVELS, MAX_SKIPPED,
+                              MAX_SURFACE_SAMPLES, Octree, SceneOrBounds, level_scales, split_priority, surface_area,
+                              surface_area_grid)
 from .errors import InvalidArgumentError
-from .grid import DEFAULT_PROBES_LONGEST_AXIS, WALL_INSET, GridFrame, ProbeGrid, _rotation, _vec3, thicken_flat
+from .grid import (DEFAULT_PROBES_LONGEST_AXIS, WALL_INSET, GridFrame, ProbeGrid, _rotation, _vec3,
+                   thicken_flat)
 
 __all__ = ["AdaptiveGrid", "PlacementOptions", "resolve_placement", "UNIFORM_DEFAULT_PROBES_LONGEST_AXIS",
-           "MAX_LEVELS", "grid_from_dict"]
+           "MAX_LEVELS", "grid_from_dict", "trilinear_weights", "surface_area", "split_priority", "CORNER_OFFSETS",
+           "HALVE_FRACTION", "LEVEL_SLACK", "MAX_SKIPPED", "MAX_SURFACE_SAMPLES", "MAX_LOOKUP_CELLS",
+           "INSET_LEVEL_SPACING"]
 
 #: Probes along the longest axis of the uniform default grid (``shprobe bake --layout walls`` without a spacing).
 UNIFORM_DEFAULT_PROBES_LONGEST_AXIS = DEFAULT_PROBES_LONGEST_AXIS
-#: Most levels of an adaptive grid (the finest spacing is then at least ``max_spacing / 2**(MAX_LEVELS - 1)``).
-MAX_LEVELS = 6
 #: Most cells of the finest lattice (the indirection grid holds one int32 each).
 MAX_LOOKUP_CELLS = 1 << 24
-#: An axis is halved at the next level when it is longer than this fraction of the cell's longest axis.
-HALVE_FRACTION = 0.75
 #: The box's outer probes sit :data:`~shprobe.grid.WALL_INSET` of this fraction of ``max_spacing`` (the
 #: spacing two levels down) inside its faces: against WALL_INSET of the finest spacing it lowered the median
 #: error in the two rooms from 10.5% to 9.6% and in the Cornell box from 5.3% to 5.1% (atrium 25.5% either way).
 INSET_LEVEL_SPACING = 0.25
-#: A level is added while its longest spacing is at least this fraction of ``min_spacing``.
-LEVEL_SLACK = 0.9
-#: Refinement ends after this many splits in a row were skipped for the budget.
-MAX_SKIPPED = 64
-#: Most surface samples taken to find the cells that hold geometry.
-MAX_SURFACE_SAMPLES = 1 << 22
-
-#: The 8 corner offsets of a cell, corner ``c`` at ``(c & 1, (c >> 1) & 1, (c >> 2) & 1)`` (as the uniform blend).
-CORNER_OFFSETS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], dtype=np.int64)
 
 
-def trilinear_weights(alpha) -> np.ndarray:
+def trilinear_weights(alpha: ArrayLike) -> np.ndarray:
     """Float64 trilinear weights ``[..., 8]`` of the corners (:data:`CORNER_OFFSETS`) at cell fractions ``[..., 3]``."""
     a = np.asarray(alpha, dtype=np.float64)[..., None, :]
     return np.prod(np.where(CORNER_OFFSETS == 1, a, 1.0 - a), axis=-1)
@@ -167,7 +159,8 @@ def _box(scene_or_bounds, rotation: np.ndarray, margin: float) -> tuple[np.ndarr
     return thicken_flat(lo, hi)  # a flat scene (a ground plane): probes on both sides of it
 
 
-def resolve_placement(scene_or_bounds, options: PlacementOptions | None = None, *, rotation=None) -> PlacementOptions:
+def resolve_placement(scene_or_bounds: SceneOrBounds, options: PlacementOptions | None = None, *,
+                      rotation: ArrayLike | None = None) -> PlacementOptions:
     """``options`` with every None filled in from the scene's box (see :class:`PlacementOptions`)."""
     opts = options if options is not None else PlacementOptions()
     if not isinstance(opts, PlacementOptions):
@@ -186,221 +179,6 @@ def resolve_placement(scene_or_bounds, options: PlacementOptions | None = None, 
         budget = 2 * uniform.probe_count
     return replace(opts, max_spacing=max_spacing, min_spacing=min_spacing, probe_budget=int(budget),
                    probe_density=None)
-
-
-def _triangles(scene) -> np.ndarray:
-    """``[T, 3, 3]`` float64 world corners of a scene's triangles (none for bounds or a sky-only scene)."""
-    positions = np.asarray(getattr(scene, "positions", np.zeros((0, 3))), dtype=np.float64)
-    indices = np.asarray(getattr(scene, "indices", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    if bool(getattr(scene, "metadata", {}).get("sky_only", False)):
-        indices = indices[:0]
-    return positions[indices]
-
-
-def _areas(tri: np.ndarray) -> np.ndarray:
-    """``[T]`` areas of triangles ``[T, 3, 3]``, m^2."""
-    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-
-
-def surface_area(scene) -> float:
-    """Total area of a scene's triangles, m^2 (0 for bounds or a sky)."""
-    return float(_areas(_triangles(scene)).sum())
-
-
-# --------------------------------------------------------------------------- levels and geometry
-
-
-def _level_scales(root_spacing: np.ndarray, min_spacing: float) -> np.ndarray:
-    """``[L, 3]`` finest cells per cell of each level (level 0 the root, the last all ones)."""
-    factors = []
-    s = root_spacing.astype(np.float64).copy()
-    while len(factors) < MAX_LEVELS - 1:
-        r = np.where(s > HALVE_FRACTION * s.max(), 2, 1)
-        nxt = s / r
-        if nxt.max() < LEVEL_SLACK * min_spacing:  # slack: the wall inset shrinks the box a little
-            break
-        factors.append(r)
-        s = nxt
-    scales = [np.ones(3, dtype=np.int64)]
-    for r in reversed(factors):
-        scales.append(scales[-1] * r)
-    return np.array(scales[::-1], dtype=np.int64)
-
-
-def _surface_area_grid(scene, rotation: np.ndarray, lo: np.ndarray, spacing: np.ndarray,
-                       lattice: np.ndarray) -> np.ndarray:
-    """Surface area (m^2) per finest cell ``[nz, ny, nx]``, from samples on a barycentric lattice of each
-    triangle no coarser than half a finest cell (so every cell a triangle crosses receives some), up to
-    4096 steps an edge and :data:`MAX_SURFACE_SAMPLES` in all, past which the lattices coarsen."""
-    area = np.zeros(tuple(int(v) for v in lattice[::-1]), dtype=np.float64)
-    tri = _triangles(scene) @ rotation  # [T, 3, 3] in the grid's frame
-    if tri.shape[0] == 0:
-        return area
-    tri_area = _areas(tri)
-    longest = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
-    step = 0.5 * float(spacing.min())
-    k = np.clip(np.ceil(longest / step), 1, 1 << 12).astype(np.int64)
-    while int(((k + 1) * (k + 2) // 2).sum()) > MAX_SURFACE_SAMPLES and k.max() > 1:
-        k = np.maximum(1, k // 2)  # coarser sampling on huge scenes: big cells still see their triangles
-    for kv in np.unique(k):
-        sel = np.nonzero(k == kv)[0]
-        i, j = np.meshgrid(np.arange(kv + 1), np.arange(kv + 1), indexing="ij")
-        keep = (i + j) <= kv
-        u, v = (i[keep] / kv)[None, :, None], (j[keep] / kv)[None, :, None]  # [1, S, 1]
-        chunk = max(1, (1 << 20) // u.shape[1])  # triangles per pass: about a million samples
-        for lo_t in range(0, sel.size, chunk):
-            part = sel[lo_t:lo_t + chunk]
-            t = tri[part]
-            pts = t[:, None, 0] + u * (t[:, None, 1] - t[:, None, 0]) + v * (t[:, None, 2] - t[:, None, 0])
-            cell = np.clip(np.floor((pts.reshape(-1, 3) - lo) / spacing), 0, lattice - 1).astype(np.int64)
-            weight = np.repeat(tri_area[part] / u.shape[1], u.shape[1])
-            np.add.at(area, (cell[:, 2], cell[:, 1], cell[:, 0]), weight)
-    return area
-
-
-def _block_sums(values: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """Sums of ``values [nz, ny, nx]`` over blocks of ``scale`` (x, y, z) finest cells."""
-    nz, ny, nx = values.shape
-    sx, sy, sz = (int(v) for v in scale)
-    return values.reshape(nz // sz, sz, ny // sy, sy, nx // sx, sx).sum(axis=(1, 3, 5))
-
-
-def _grown(area: np.ndarray) -> np.ndarray:
-    """``[nz, ny, nx]`` bool: geometry in the finest cell or in one of its 26 neighbours."""
-    return maximum_filter(area > 0.0, size=3, mode="constant", cval=False)
-
-
-# --------------------------------------------------------------------------- refinement
-
-
-class _Octree:
-    """Leaves of a balanced octree over a finest lattice, refined under a probe budget."""
-
-    def __init__(self, root_resolution: np.ndarray, scales: np.ndarray):
-        self.scales = scales
-        self.lattice = root_resolution * scales[0]
-        self.leaf_of = np.full(tuple(int(v) for v in self.lattice[::-1]), -1, dtype=np.int64)
-        self.corners = np.zeros(tuple(int(v) + 1 for v in self.lattice[::-1]), dtype=bool)
-        self.count = 0
-        self.level: list[int] = []
-        self.origin: list[np.ndarray] = []
-        self.alive: list[bool] = []
-        r = root_resolution
-        for k in range(int(np.prod(r))):
-            c = np.array([k % r[0], (k // r[0]) % r[1], k // (r[0] * r[1])], dtype=np.int64)
-            self._add(0, c * scales[0])
-
-    @property
-    def probe_count(self) -> int:
-        return self.count
-
-    def _box(self, leaf: int) -> tuple[np.ndarray, np.ndarray]:
-        lo = self.origin[leaf]
-        return lo, lo + self.scales[self.level[leaf]]
-
-    def _add(self, level: int, origin: np.ndarray) -> None:
-        leaf = len(self.level)
-        self.level.append(level)
-        self.origin.append(origin)
-        self.alive.append(True)
-        lo, hi = origin, origin + self.scales[level]
-        self.leaf_of[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]] = leaf
-        for off in CORNER_OFFSETS:
-            x, y, z = np.where(off == 1, hi, lo)
-            if not self.corners[z, y, x]:
-                self.corners[z, y, x] = True
-                self.count += 1
-
-    def neighbours(self, leaf: int) -> np.ndarray:
-        """Leaves touching ``leaf`` (faces, edges or corners), in index order."""
-        lo, hi = self._box(leaf)
-        a, b = np.maximum(lo - 1, 0), np.minimum(hi + 1, self.lattice)
-        found = np.unique(self.leaf_of[a[2]:b[2], a[1]:b[1], a[0]:b[0]])
-        return found[found != leaf]
-
-    def closure(self, leaf: int) -> list[int]:
-        """``leaf`` and every coarser neighbour that must split first to keep the tree 2:1 balanced."""
-        out, stack, seen = [], [leaf], {leaf}
-        while stack:
-            x = stack.pop()
-            out.append(x)
-            for nb in self.neighbours(x):
-                nb = int(nb)
-                if self.level[nb] < self.level[x] and nb not in seen:
-                    seen.add(nb)
-                    stack.append(nb)
-        return out
-
-    def _children(self, leaf: int) -> list[np.ndarray]:
-        level = self.level[leaf]
-        child = self.scales[level + 1]
-        f = self.scales[level] // child
-        return [self.origin[leaf] + child * np.array([i, j, k]) for k in range(f[2]) for j in range(f[1])
-                for i in range(f[0])]
-
-    def new_corners(self, leaves: list[int]) -> int:
-        """Probes that splitting ``leaves`` would add."""
-        points = set()
-        for leaf in leaves:
-            level = self.level[leaf]
-            child = self.scales[level + 1]
-            lo, hi = self._box(leaf)
-            axes = [np.arange(lo[a], hi[a] + 1, child[a]) for a in range(3)]
-            z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
-            new = ~self.corners[z, y, x]
-            points.update(zip(x[new].tolist(), y[new].tolist(), z[new].tolist()))
-        return len(points)
-
-    def split(self, leaves: list[int]) -> None:
-        """Split ``leaves`` (a :meth:`closure`), coarsest first."""
-        for leaf in sorted(leaves, key=lambda x: (self.level[x], x)):
-            level = self.level[leaf]
-            self.alive[leaf] = False
-            for origin in self._children(leaf):
-                self._add(level + 1, origin)
-
-    def refine(self, area: np.ndarray, budget: int, cell_size: np.ndarray) -> None:
-        """Split leaves holding geometry, the largest :func:`split_priority` first, within ``budget`` probes.
-
-        ``area [nz, ny, nx]``: surface area per finest cell (m^2); ``cell_size [3]``: a finest cell, metres.
-        A split that would pass the budget is skipped; refinement ends after :data:`MAX_SKIPPED` in a row.
-        """
-        near = _grown(area).astype(np.int64)
-        level_area = [_block_sums(area, sc) for sc in self.scales]
-        level_near = [_block_sums(near, sc) for sc in self.scales]
-        last = len(self.scales) - 1
-        heap: list = []
-
-        def push(leaf: int) -> None:
-            level = self.level[leaf]
-            cell = tuple((self.origin[leaf] // self.scales[level])[::-1])
-            if level < last and level_near[level][cell] > 0:
-                size = float(np.max(self.scales[level] * cell_size))
-                heapq.heappush(heap, (-split_priority(float(level_area[level][cell]), size), leaf))
-
-        for leaf in range(len(self.level)):
-            push(leaf)
-        skipped = 0
-        while heap and skipped < MAX_SKIPPED:
-            _, leaf = heapq.heappop(heap)
-            if not self.alive[leaf]:
-                continue
-            group = self.closure(leaf)
-            if self.probe_count + self.new_corners(group) > budget:
-                skipped += 1
-                continue
-            skipped = 0
-            first = len(self.level)
-            self.split(group)
-            for child in range(first, len(self.level)):
-                push(child)
-
-
-def split_priority(area: float, size: float) -> float:
-    """How much splitting a cell of ``size`` metres holding ``area`` m^2 of surface is worth: the surface
-    it serves times its size, the width of the band around a shadow edge or a wall that a blend of its
-    corners gets wrong (smooth light fares better, as ``size^2``, so this favours the edges)."""
-    return area * size
 
 
 # --------------------------------------------------------------------------- the grid
@@ -434,7 +212,8 @@ class AdaptiveGrid(GridFrame):
     # -- construction -------------------------------------------------------------
 
     @classmethod
-    def fit(cls, scene_or_bounds, options: PlacementOptions | None = None, *, rotation=None) -> "AdaptiveGrid":
+    def fit(cls, scene_or_bounds: SceneOrBounds, options: PlacementOptions | None = None, *,
+            rotation: ArrayLike | None = None) -> "AdaptiveGrid":
         """Place probes for a scene (or empty bounds ``(lo, hi)``) with ``options`` (:class:`PlacementOptions`)."""
         opts = resolve_placement(scene_or_bounds, options, rotation=rotation)
         rot = _rotation(rotation)
@@ -443,12 +222,12 @@ class AdaptiveGrid(GridFrame):
         inset = np.minimum(WALL_INSET * INSET_LEVEL_SPACING * opts.max_spacing, 0.25 * extent)
         lo, extent = lo + inset, extent - 2.0 * inset
         root = np.maximum(1, np.ceil(extent / opts.max_spacing - 1e-9)).astype(np.int64)
-        scales = _level_scales(extent / root, opts.min_spacing)
+        scales = level_scales(extent / root, opts.min_spacing)
         while int(np.prod(root * scales[0])) > MAX_LOOKUP_CELLS and len(scales) > 1:
             scales = scales[:-1] // scales[-2]  # drop the finest level
         lattice = root * scales[0]
         spacing = extent / lattice
-        tree = _Octree(root, scales)
+        tree = Octree(root, scales)
         if options is not None and options.probe_density is not None and tree.probe_count > opts.probe_budget:
             opts = replace(opts, probe_budget=tree.probe_count)  # a density's budget is at least the coarsest level
         if tree.probe_count > opts.probe_budget:
@@ -457,7 +236,7 @@ class AdaptiveGrid(GridFrame):
                 f"({tree.probe_count} probes at max_spacing {opts.max_spacing:g} m); raise it or max_spacing")
         is_scene = not (isinstance(scene_or_bounds, (tuple, list)) and len(scene_or_bounds) == 2)
         if is_scene and len(scales) > 1:
-            tree.refine(_surface_area_grid(scene_or_bounds, rot, lo, spacing, lattice), opts.probe_budget, spacing)
+            tree.refine(surface_area_grid(scene_or_bounds, rot, lo, spacing, lattice), opts.probe_budget, spacing)
         alive = np.nonzero(tree.alive)[0]
         grid = cls(rot @ lo, spacing, lattice, scales, np.array(tree.level)[alive],
                    np.array(tree.origin).reshape(-1, 3)[alive], rot, seamless=opts.seamless)
@@ -604,16 +383,16 @@ class AdaptiveGrid(GridFrame):
         np.maximum.at(out, self.leaf_probes.reshape(-1), np.repeat(self.leaf_level, 8))
         return out
 
-    def positions(self, indices=None) -> np.ndarray:
+    def positions(self, indices: ArrayLike | None = None) -> np.ndarray:
         """World positions ``[probe_count, 3]`` float64 of the probes (or of the given ``indices``)."""
         c = self.probe_coords if indices is None else self.probe_coords[np.asarray(indices, dtype=np.int64)]
         return self.origin + (c * self.lattice_spacing) @ self.rotation.T
 
-    def to_local(self, points) -> np.ndarray:
+    def to_local(self, points: ArrayLike) -> np.ndarray:
         """World points ``[..., 3]`` in the grid's frame, relative to ``origin``, metres."""
         return (np.asarray(points, dtype=np.float64) - self.origin) @ self.rotation
 
-    def locate(self, local) -> tuple[np.ndarray, np.ndarray]:
+    def locate(self, local: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Float64 lookup of grid-frame points ``local [N, 3]`` (:meth:`to_local`): the leaf ``[N]``
         covering each (points outside the box take the nearest border leaf) and the point's
         fractional position in it ``[N, 3]``, clamped to [0, 1]."""
@@ -625,7 +404,7 @@ class AdaptiveGrid(GridFrame):
         alpha = np.clip((p - self.leaf_origin[leaf] * self.lattice_spacing) / size, 0.0, 1.0)
         return leaf, alpha
 
-    def neighbours(self, indices) -> np.ndarray:
+    def neighbours(self, indices: ArrayLike) -> np.ndarray:
         """``[n, K]`` the probes sharing a leaf with each of the probes ``indices [n]``, ascending, -1 padded."""
         if getattr(self, "_neighbours", None) is None:
             self._neighbours = self.neighbour_table()
@@ -701,7 +480,7 @@ class AdaptiveGrid(GridFrame):
         return f"AdaptiveGrid({self.describe()})"
 
 
-def grid_from_dict(d: dict):
+def grid_from_dict(d: dict) -> ProbeGrid | AdaptiveGrid:
     """A :class:`~shprobe.grid.ProbeGrid` or :class:`AdaptiveGrid` from its ``to_dict()``."""
     if not isinstance(d, dict):
         raise InvalidArgumentError("grid", f"must be a grid description, got {type(d).__name__}")

@@ -16,10 +16,14 @@ along ``normalize(forward + x right + y up')`` with ``right = forward x up`` and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from .errors import InvalidArgumentError
+
+if TYPE_CHECKING:
+    from .scene import Scene
 
 __all__ = ["Camera", "default_camera", "lit_and_dark_rooms"]
 
@@ -98,7 +102,7 @@ class Camera:
         return o, d
 
 
-def default_camera(scene, size=(160, 160)):
+def default_camera(scene: Scene, size: Sequence[int] = (160, 160)) -> Camera:
     """A camera that shows ``scene``: the measured Cornell box view, a view from the dark room of
     two rooms towards the doorway, else a view from outside the bounds (-z side, slightly above)."""
     w, h = (int(size[0]), int(size[1]))
@@ -132,7 +136,7 @@ def default_camera(scene, size=(160, 160)):
     return Camera(eye=tuple(eye), target=tuple(c), fov_y=50.0, width=w, height=h)
 
 
-def lit_and_dark_rooms(scene) -> list:
+def lit_and_dark_rooms(scene: Scene) -> list:
     """``[(lit_lo, lit_hi), (dark_lo, dark_hi)]`` pairs of rooms a wall separates, from the scene's metadata:
     a two-room scene's ``room_a``/``room_b`` (the lit one holds the emitters), or ``leak_pairs`` naming
     boxes of ``rooms`` (as the atrium's). Empty when the scene names none."""

@@ -60,7 +60,7 @@ INPUT_ARGS = {"scene": "SCENE", "volume": "VOLUME", "points": "--points", "norma
               "view_dirs": "--view-dirs", "envmap": "ENVMAP"}
 
 
-def check_paths(args) -> None:
+def check_paths(args: argparse.Namespace) -> None:
     """Refuse, before any work, outputs that cannot be written or that would overwrite an
     input or another output of the same run."""
     import os

@@ -77,6 +77,7 @@ Everything here is float64 numpy; the Warp kernels mirror it in
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "UP",
@@ -121,7 +122,7 @@ def sh_lm(index: int) -> tuple[int, int]:
     return l, index - l * (l + 1)
 
 
-def latlong_to_direction(u, v) -> np.ndarray:
+def latlong_to_direction(u: ArrayLike, v: ArrayLike) -> np.ndarray:
     """Unit directions ``[..., 3]`` of lat-long coordinates ``u, v`` in [0, 1]."""
     u = np.asarray(u, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
@@ -131,7 +132,7 @@ def latlong_to_direction(u, v) -> np.ndarray:
     return np.stack([st * np.sin(phi), np.cos(theta), -st * np.cos(phi)], axis=-1)
 
 
-def direction_to_latlong(dirs) -> tuple[np.ndarray, np.ndarray]:
+def direction_to_latlong(dirs: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Lat-long ``(u, v)`` in [0, 1] of directions ``[..., 3]`` (need not be unit)."""
     d = np.asarray(dirs, dtype=np.float64)
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
@@ -160,7 +161,7 @@ def rotation_y(angle: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def luminance(rgb) -> np.ndarray:
+def luminance(rgb: ArrayLike) -> np.ndarray:
     """Relative luminance ``[...]`` of linear RGB ``[..., 3]``."""
     return np.asarray(rgb, dtype=np.float64) @ LUMINANCE_WEIGHTS
 
@@ -169,7 +170,7 @@ def _sign_not_zero(x: np.ndarray) -> np.ndarray:
     return np.where(x >= 0.0, 1.0, -1.0)
 
 
-def octahedral_encode(dirs) -> np.ndarray:
+def octahedral_encode(dirs: ArrayLike) -> np.ndarray:
     """Octahedral coordinates ``[..., 2]`` in ``[-1, 1]^2`` of directions ``[..., 3]`` (need not be unit)."""
     d = np.asarray(dirs, dtype=np.float64)
     o = d[..., :2] / np.sum(np.abs(d), axis=-1, keepdims=True)
@@ -177,7 +178,7 @@ def octahedral_encode(dirs) -> np.ndarray:
     return np.where(d[..., 2:3] < 0.0, folded, o)
 
 
-def octahedral_decode(coords) -> np.ndarray:
+def octahedral_decode(coords: ArrayLike) -> np.ndarray:
     """Unit directions ``[..., 3]`` of octahedral coordinates ``[..., 2]`` (inverse of :func:`octahedral_encode`)."""
     o = np.asarray(coords, dtype=np.float64)
     z = 1.0 - np.abs(o[..., 0]) - np.abs(o[..., 1])
@@ -193,7 +194,7 @@ def octahedral_texel_directions(size: int) -> np.ndarray:
     return octahedral_decode(np.stack([ox, oy], axis=-1))
 
 
-def octahedral_add_border(maps) -> np.ndarray:
+def octahedral_add_border(maps: ArrayLike) -> np.ndarray:
     """Maps ``[..., N, N, C]`` with the one-texel fold border added: ``[..., N + 2, N + 2, C]``."""
     m = np.asarray(maps)
     n = m.shape[-2]
@@ -210,7 +211,7 @@ def octahedral_add_border(maps) -> np.ndarray:
     return out
 
 
-def octahedral_sample(maps, index, dirs) -> np.ndarray:
+def octahedral_sample(maps: ArrayLike, index: ArrayLike, dirs: ArrayLike) -> np.ndarray:
     """Bilinear lookup ``[M, C]`` in bordered maps ``[P, N + 2, N + 2, C]``: map ``index[m]`` along ``dirs[m]``."""
     maps = np.asarray(maps, dtype=np.float64)
     n = maps.shape[-2] - 2

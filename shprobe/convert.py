@@ -64,11 +64,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import sh
 from ._arrays import as_enum, check_array
 from .errors import InvalidArgumentError
-from .loaders import Z_UP_TO_Y_UP
+from .scene import Z_UP_TO_Y_UP
 
 __all__ = [
     "CoefficientKind",
@@ -118,7 +119,7 @@ class Frame(str, enum.Enum):
     UnityGLTF imports glTF (``SchemaExtensions.CoordinateSpaceConversionScale = (-1, 1, 1)``)."""
     Z_UP_RIGHT = "z-up-right"
     """Right-handed, +z up, +y forward: the inverse of the z-up import of
-    :data:`shprobe.loaders.Z_UP_TO_Y_UP`, so ``(x, y, z) -> (x, -z, y)``."""
+    :data:`shprobe.scene.Z_UP_TO_Y_UP`, so ``(x, y, z) -> (x, -z, y)``."""
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,7 @@ UNITY = Convention("Unity SphericalHarmonicsL2", frame=Frame.Y_UP_LEFT, kind=Coe
 # --------------------------------------------------------------------------- frames
 
 
-def frame_matrix(frame) -> np.ndarray:
+def frame_matrix(frame: Frame | str) -> np.ndarray:
     """``[3, 3]`` orthogonal matrix taking a shprobe world vector to its coordinates in ``frame``."""
     frame = as_enum(Frame, frame, "frame")
     if frame is Frame.Y_UP_LEFT:
@@ -160,7 +161,7 @@ def frame_matrix(frame) -> np.ndarray:
     return np.eye(3)
 
 
-def frame_change_matrix(matrix, order: int) -> np.ndarray:
+def frame_change_matrix(matrix: ArrayLike, order: int) -> np.ndarray:
     """``[K, K]`` (``K = (order+1)**2``) matrix turning coefficients of ``f`` on the old axes into
     those of the same function on new axes, where a direction's new coordinates are ``matrix @ w``:
     ``sum c'_i Y_i(matrix @ w) = sum c_i Y_i(w)``. ``matrix``: any orthogonal ``[3, 3]``; a reflection
@@ -175,7 +176,7 @@ def frame_change_matrix(matrix, order: int) -> np.ndarray:
     return sh.rotation_matrix(-m, order) * parity[None, :]
 
 
-def change_frame(coeffs, matrix) -> np.ndarray:
+def change_frame(coeffs: ArrayLike, matrix: ArrayLike) -> np.ndarray:
     """Coefficients ``[..., K, C]`` rewritten on new axes (``matrix`` as :func:`frame_change_matrix`)."""
     c, order = _coefficients(coeffs)
     return np.einsum("ij,...jc->...ic", frame_change_matrix(matrix, order), c)
@@ -188,7 +189,7 @@ def _per_coefficient(band_values: np.ndarray) -> np.ndarray:
     return np.repeat(band_values, 2 * np.arange(band_values.shape[0]) + 1)
 
 
-def kind_factors(kind, order: int) -> np.ndarray:
+def kind_factors(kind: CoefficientKind | str, order: int) -> np.ndarray:
     """``[K]`` factors taking radiance projections ``L_lm`` to coefficients of ``kind``."""
     kind = as_enum(CoefficientKind, kind, "kind")
     lobe = sh.cosine_lobe_factors(order)
@@ -224,7 +225,7 @@ def polynomial_constants(order: int = PRESCALE_MAX_ORDER) -> np.ndarray:
 # --------------------------------------------------------------------------- whole conventions
 
 
-def fit_order(coeffs, order: int, *, truncate: bool = False, target: str = "the target") -> np.ndarray:
+def fit_order(coeffs: ArrayLike, order: int, *, truncate: bool = False, target: str = "the target") -> np.ndarray:
     """Coefficients ``[..., K, C]`` brought to ``order``: missing bands are zero; extra bands are an
     :class:`InvalidArgumentError` unless ``truncate`` (then they are dropped)."""
     c, have = _coefficients(coeffs)
@@ -240,7 +241,7 @@ def fit_order(coeffs, order: int, *, truncate: bool = False, target: str = "the 
     return out
 
 
-def convert(coeffs, target: Convention, source: Convention = SHPROBE) -> np.ndarray:
+def convert(coeffs: ArrayLike, target: Convention, source: Convention = SHPROBE) -> np.ndarray:
     """Coefficients ``[..., K, C]`` written in ``source``'s convention, rewritten in ``target``'s.
 
     Through shprobe's convention: the frame changes on phase-free coefficients, then the kind, the

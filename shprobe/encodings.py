@@ -58,10 +58,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.optimize
 import warp as wp
+from numpy.typing import ArrayLike
 
 from . import conventions as cv
 from . import sh
-from ._arrays import as_enum, check_array, check_directions, launch_split, resolve_device
+from ._arrays import DeviceLike, as_enum, check_array, check_directions, launch_split, resolve_device
 from .envmap import projection_image
 from .errors import InvalidArgumentError
 from .kernels import encodings as kenc
@@ -123,7 +124,7 @@ _SH_ORDERS = {EncodingKind.L1: 1, EncodingKind.L2: 2, EncodingKind.L2_WINDOW: 2,
               EncodingKind.L4: 4}
 
 
-def source_order(kind) -> int:
+def source_order(kind: EncodingKind | str) -> int:
     """The SH order ``kind`` is derived from (its bands, or the L2 that ZH3 fits; L1 for the hallucinated ZH3)."""
     kind = as_enum(EncodingKind, kind, "kind")
     return _SH_ORDERS.get(kind, 1 if kind is EncodingKind.ZH3_HALLUCINATE else 2)
@@ -266,7 +267,7 @@ class Radiance:
         return float(cv.luminance(self.power)) / (4.0 * math.pi)
 
     @classmethod
-    def from_latlong(cls, image, *, device=None) -> "Radiance":
+    def from_latlong(cls, image: ArrayLike, *, device: DeviceLike = None) -> "Radiance":
         """From a lat-long RGB image ``[H, W, 3]`` of radiance (maps smaller than 64 x 128 are first
         repeated, :func:`shprobe.envmap.projection_image`)."""
         fine = _check_latlong(image)
@@ -274,7 +275,8 @@ class Radiance:
         return cls._gather(coeffs, list(_texel_bands(fine)), "image")
 
     @classmethod
-    def from_samples(cls, dirs, values, weights, *, device=None) -> "Radiance":
+    def from_samples(cls, dirs: ArrayLike, values: ArrayLike, weights: ArrayLike, *,
+                     device: DeviceLike = None) -> "Radiance":
         """From radiance samples: directions ``[N, 3]``, RGB radiance ``[N, 3]`` and the solid angle each
         stands for ``[N]`` (for Monte Carlo samples ``1 / (N pdf)``)."""
         d = check_directions("dirs", dirs)
@@ -310,7 +312,7 @@ def _moment_irradiance(moments: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return out
 
 
-def reference_irradiance(light, normals) -> np.ndarray:
+def reference_irradiance(light: Radiance | ArrayLike, normals: ArrayLike) -> np.ndarray:
     """Float64 reference irradiance ``[N, 3]`` at unit normals ``[N, 3]`` of a :class:`Radiance` or a
     lat-long image ``[H, W, 3]``: the cell-moment convolution of the module docstring."""
     n = check_directions("normals", normals)
@@ -322,7 +324,7 @@ def reference_irradiance(light, normals) -> np.ndarray:
     return _moment_irradiance(sum(_moments(*part) for part in parts), n)
 
 
-def error_summary(e, e_ref) -> dict:
+def error_summary(e: ArrayLike, e_ref: ArrayLike) -> dict:
     """Mean and max of ``|E - E_ref| / mean(E_ref)`` in luminance, and the least ``E``, of RGB
     irradiance ``[N, 3]`` against a reference ``[N, 3]``."""
     lum, lum_ref = cv.luminance(e), cv.luminance(e_ref)
@@ -336,7 +338,7 @@ def error_summary(e, e_ref) -> dict:
 # --------------------------------------------------------------------------- caps, float64
 
 
-def cap_irradiance_f64(cos_theta, half_angle) -> np.ndarray:
+def cap_irradiance_f64(cos_theta: ArrayLike, half_angle: ArrayLike) -> np.ndarray:
     """Float64 :func:`shprobe.kernels.encodings.cap_irradiance`: the irradiance of a uniform cap of unit
     radiance, half-angle ``half_angle`` (radians, < pi/2), at angle ``acos(cos_theta)`` from the normal."""
     ct, a = np.broadcast_arrays(np.clip(np.atleast_1d(np.asarray(cos_theta, dtype=np.float64)), -1.0, 1.0),
@@ -363,7 +365,7 @@ def _cap_zonal(half_angle: float) -> np.ndarray:
     return 2.0 * math.pi * np.sqrt((2 * l + 1) / (4.0 * math.pi)) * integrals
 
 
-def cap_coefficients(direction, half_angle: float) -> np.ndarray:
+def cap_coefficients(direction: ArrayLike, half_angle: float) -> np.ndarray:
     """L2 coefficients ``[9]`` of a uniform cap of unit radiance about ``direction [3]``, half-angle in radians."""
     return sh.zonal_rotate(_cap_zonal(float(half_angle)), direction)
 
@@ -493,7 +495,7 @@ def _fit_caps(rad: Radiance, opts: CapOptions) -> tuple[np.ndarray, np.ndarray, 
 # --------------------------------------------------------------------------- encoding
 
 
-def param_count(kind, max_caps: int = MAX_CAPS) -> int:
+def param_count(kind: EncodingKind | str, max_caps: int = MAX_CAPS) -> int:
     """Floats of one RGB encoding of ``kind`` (``max_caps`` cap slots for ``l2+caps``)."""
     kind = as_enum(EncodingKind, kind, "kind")
     if kind in _SH_ORDERS:
@@ -544,7 +546,8 @@ def _caps_params(rad: Radiance, opts: CapOptions, base: np.ndarray | None = None
     return np.concatenate([residual.reshape(-1), slots.reshape(-1)])
 
 
-def encode(kind, light, *, options: EncodeOptions = EncodeOptions(), device=None) -> "Encoding":
+def encode(kind: EncodingKind | str, light: Radiance | ArrayLike, *, options: EncodeOptions = EncodeOptions(),
+           device: DeviceLike = None) -> "Encoding":
     """Encode ``light`` (a lat-long RGB image ``[H, W, 3]`` or a :class:`Radiance`) as ``kind``.
 
     ``device`` runs the SH projection (a Warp kernel) when ``light`` is an image; the rest is float64.
@@ -558,7 +561,7 @@ def encode(kind, light, *, options: EncodeOptions = EncodeOptions(), device=None
     return encode_coefficients(kind, rad.coeffs, options=options)
 
 
-def encode_sh_caps(coeffs, light: Radiance, *, options: EncodeOptions = EncodeOptions()) -> "Encoding":
+def encode_sh_caps(coeffs: ArrayLike, light: Radiance, *, options: EncodeOptions = EncodeOptions()) -> "Encoding":
     """``l2+caps`` of RGB SH coefficients ``[>=9, 3]``: the caps found and fitted on ``light`` (say the SH's own
     radiance clamped at zero) and subtracted from the coefficients' L2, which so keeps the SH's power."""
     c = check_array("coeffs", coeffs, dtype=np.float64, shape=(None, 3))
@@ -567,7 +570,8 @@ def encode_sh_caps(coeffs, light: Radiance, *, options: EncodeOptions = EncodeOp
     return Encoding(EncodingKind.L2_CAPS, _caps_params(light, options.caps, c).astype(np.float32))
 
 
-def encode_coefficients(kind, coeffs, *, options: EncodeOptions = EncodeOptions()) -> "Encoding":
+def encode_coefficients(kind: EncodingKind | str, coeffs: ArrayLike, *,
+                        options: EncodeOptions = EncodeOptions()) -> "Encoding":
     """Encode radiance SH coefficients ``[(L+1)**2, 3]`` as one of the kinds derived from SH alone (all but
     ``l2+caps``, which needs the light itself); ``L`` at least the kind's order (2 for ZH3)."""
     kind = as_enum(EncodingKind, kind, "kind")
@@ -596,7 +600,7 @@ class Encoding:
     """The stored floats, ``[param_count]`` float32."""
 
     @classmethod
-    def from_array(cls, kind, params) -> "Encoding":
+    def from_array(cls, kind: EncodingKind | str, params: ArrayLike) -> "Encoding":
         """An encoding from its stored floats (``to_array``'s output), checked against ``kind``'s layout."""
         kind = as_enum(EncodingKind, kind, "kind")
         p = check_array("params", params, ndim=1).astype(np.float32)
@@ -655,7 +659,7 @@ class Encoding:
             out[:, c] += sh.zonal_rotate(np.array([0.0, 0.0, zonal[c]]), axes[c])
         return out
 
-    def irradiance_f64(self, normals) -> np.ndarray:
+    def irradiance_f64(self, normals: ArrayLike) -> np.ndarray:
         """Float64 numpy irradiance ``[N, 3]`` (W/m^2) at normals ``[N, 3]``, from the stored floats."""
         n = check_directions("normals", normals)
         e = sh.irradiance_f64(self.sh_coefficients(), n)
@@ -663,12 +667,12 @@ class Encoding:
             e += cap_irradiance_f64(n @ d, a)[:, None] * value[None, :]
         return e
 
-    def irradiance(self, normals, *, device=None) -> np.ndarray:
+    def irradiance(self, normals: ArrayLike, *, device: DeviceLike = None) -> np.ndarray:
         """Irradiance ``[N, 3]`` (float32, W/m^2) at normals ``[N, 3]`` by the Warp decoder."""
         return irradiance(self.kind, self.params, normals, device=device)
 
 
-def decoder_layout(kind, count: int) -> tuple[str, int]:
+def decoder_layout(kind: EncodingKind | str, count: int) -> tuple[str, int]:
     """``(layout, arg)`` of :func:`shprobe.kernels.encodings.irradiance_kernel` for ``count`` floats of ``kind``."""
     kind = as_enum(EncodingKind, kind, "kind")
     if kind in _SH_ORDERS:
@@ -678,7 +682,8 @@ def decoder_layout(kind, count: int) -> tuple[str, int]:
     return "caps", (count - kenc.L2_FLOATS) // kenc.CAP_FLOATS
 
 
-def irradiance(kind, params, normals, *, sets=None, device=None) -> np.ndarray:
+def irradiance(kind: EncodingKind | str, params: ArrayLike, normals: ArrayLike, *, sets: ArrayLike | None = None,
+               device: DeviceLike = None) -> np.ndarray:
     """Irradiance ``[N, 3]`` (float32) at normals ``[N, 3]`` of encodings ``params`` ``[S, P]`` (or one, ``[P]``)
     of ``kind``; normal ``i`` decodes row ``sets[i]`` (``[N]`` int; default all row 0). One Warp thread per normal."""
     kind = as_enum(EncodingKind, kind, "kind")

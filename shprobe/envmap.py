@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import conventions as cv
 from .imageio import read_exr
@@ -83,7 +85,7 @@ class ProceduralSky:
         return (num / den).astype(np.float32)
 
 
-def procedural_sky(height: int = 128, width: int = 256, **kwargs) -> np.ndarray:
+def procedural_sky(height: int = 128, width: int = 256, **kwargs: Any) -> np.ndarray:
     """The built-in default sky as a lat-long image ``[height, width, 3]``.
 
     Keyword arguments override :class:`ProceduralSky` fields.
@@ -98,7 +100,7 @@ def load_latlong(source: str | os.PathLike | None) -> tuple[np.ndarray, str]:
     return read_exr(source), os.fspath(source)
 
 
-def projection_image(image) -> np.ndarray:
+def projection_image(image: ArrayLike) -> np.ndarray:
     """``image`` ``[H, W, C]`` with each texel repeated so that it has at least
     :data:`MIN_PROJECTION_HEIGHT` rows and :data:`MIN_PROJECTION_WIDTH` columns.
 

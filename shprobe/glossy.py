@@ -57,12 +57,14 @@ from typing import Callable
 
 import numpy as np
 import warp as wp
+from numpy.typing import ArrayLike
 
-from ._arrays import as_enum, check_array, launch_split, resolve_device
+from ._arrays import DeviceLike, as_enum, check_array, launch_split, resolve_device
 from ._io import atomic_path
 from .errors import InvalidArgumentError
 from .kernels import dfg as kdfg
 from .kernels import transfer as ktransfer
+from .sh.projection import check_order
 
 __all__ = [
     "GlossyModel",
@@ -196,7 +198,7 @@ def _legendre(order: int, x: np.ndarray) -> np.ndarray:
     return out
 
 
-def lobe_zonal_f64(roughness, order: int, *, model=GlossyModel.SPLIT_SUM) -> np.ndarray:
+def lobe_zonal_f64(roughness: ArrayLike, order: int, *, model: GlossyModel | str = GlossyModel.SPLIT_SUM) -> np.ndarray:
     """Per-band factors ``Lambda_l`` ``[M, order+1]`` (float64) of the glossy lobe at roughness ``[M]``.
 
     ``Lambda_l = integral K(l) P_l(r.l) dl``. Drawing ``h`` from ``D(h)(n.h)`` by the
@@ -225,7 +227,7 @@ def _lobe_table_cached(order: int, model: GlossyModel, rows: int) -> np.ndarray:
     return table
 
 
-def lobe_table(order: int, *, model=GlossyModel.SPLIT_SUM, rows: int = LOBE_ROWS) -> np.ndarray:
+def lobe_table(order: int, *, model: GlossyModel | str = GlossyModel.SPLIT_SUM, rows: int = LOBE_ROWS) -> np.ndarray:
     """``Lambda_l`` ``[rows, order+1]`` float64 at roughness ``j / (rows - 1)`` (read-only, cached)."""
     if rows < 2:
         raise InvalidArgumentError("rows", f"must be at least 2, got {rows}")
@@ -238,8 +240,8 @@ def lobe_table(order: int, *, model=GlossyModel.SPLIT_SUM, rows: int = LOBE_ROWS
 # --------------------------------------------------------------------------- DFG table
 
 
-def dfg_table(*, model=GlossyModel.SPLIT_SUM, size: int = DFG_SIZE, samples: int = DFG_SAMPLES, device=None,
-              disk_cache: bool | None = None) -> np.ndarray:
+def dfg_table(*, model: GlossyModel | str = GlossyModel.SPLIT_SUM, size: int = DFG_SIZE, samples: int = DFG_SAMPLES,
+              device: DeviceLike = None, disk_cache: bool | None = None) -> np.ndarray:
     """The DFG table ``[size, size, 2]`` float32: ``(A, B)`` at ``n.v = i/(size-1)`` (at least 1e-4), roughness
     ``j/(size-1)``.
 
@@ -263,7 +265,8 @@ def dfg_table(*, model=GlossyModel.SPLIT_SUM, size: int = DFG_SIZE, samples: int
     return _cached_table(name, (size, size, 2), device, disk_cache, compute)
 
 
-def dfg_table_f64(n_dot_v, roughness, *, model=GlossyModel.SPLIT_SUM, resolution: int = 1024) -> np.ndarray:
+def dfg_table_f64(n_dot_v: ArrayLike, roughness: ArrayLike, *, model: GlossyModel | str = GlossyModel.SPLIT_SUM,
+                  resolution: int = 1024) -> np.ndarray:
     """Float64 numpy ``(A, B)`` ``[M, 2]`` at ``(n_dot_v [M], roughness [M])``: the midpoint rule on a
     ``resolution x resolution`` grid of the kernel's sampling variables ``(q, u2)`` (a tensor
     grid, not the kernel's lattice)."""
@@ -317,7 +320,7 @@ def _bilinear_f64(table, n_dot_v, roughness) -> np.ndarray:
     return top * (1 - fx) + bottom * fx
 
 
-def dfg_lookup_f64(table, n_dot_v, roughness, *, scaled: bool = False) -> np.ndarray:
+def dfg_lookup_f64(table: ArrayLike, n_dot_v: ArrayLike, roughness: ArrayLike, *, scaled: bool = False) -> np.ndarray:
     """Bilinear lookup ``[N, 2]`` in a ``[S, S, 2]`` table, as the kernel does (between nodes, clamped);
     ``scaled``: interpolate ``n.v (A, B)`` (:func:`lookup_table`) and divide by ``n.v`` afterwards."""
     if not scaled:
@@ -326,12 +329,12 @@ def dfg_lookup_f64(table, n_dot_v, roughness, *, scaled: bool = False) -> np.nda
     return _bilinear_f64(lookup_table(table, True), nv, roughness) / nv[:, None]
 
 
-def dfg_scaled(model) -> bool:
+def dfg_scaled(model: GlossyModel | str) -> bool:
     """Whether the kernels interpolate ``n.v (A, B)`` for ``model`` (its table integrates ``f`` without the cosine)."""
     return as_enum(GlossyModel, model, "model") in _WITHOUT_COSINE
 
 
-def lookup_table(table, scaled: bool) -> np.ndarray:
+def lookup_table(table: ArrayLike, scaled: bool) -> np.ndarray:
     """The DFG table as the kernels hold it: ``n.v (A, B)`` per node when ``scaled``."""
     t = np.asarray(table, dtype=np.float64)
     if not scaled:
@@ -343,14 +346,12 @@ def lookup_table(table, scaled: bool) -> np.ndarray:
 # --------------------------------------------------------------------------- SH transfer
 
 
-def transfer_table(order: int, *, size: int = TRANSFER_SIZE, samples: int = TRANSFER_SAMPLES, device=None,
-                   disk_cache: bool | None = None) -> np.ndarray:
+def transfer_table(order: int, *, size: int = TRANSFER_SIZE, samples: int = TRANSFER_SAMPLES,
+                   device: DeviceLike = None, disk_cache: bool | None = None) -> np.ndarray:
     """The transfer table ``[size, size, 2, coeff_count]`` float32 of ``order``: ``T_1,lm`` and ``T_2,lm``
     (:mod:`shprobe.kernels.transfer`) at ``n.v = i/(size-1)``, roughness ``j/(size-1)``. Read-only,
     cached like :func:`dfg_table`."""
-    from .sh import _check_order
-
-    order = _check_order(order)
+    order = check_order(order)
     size = _check_size("size", size, 2)
     samples = _check_size("samples", samples, 1)
     count = (order + 1) ** 2
@@ -365,7 +366,7 @@ def transfer_table(order: int, *, size: int = TRANSFER_SIZE, samples: int = TRAN
                          compute)
 
 
-def transfer_lookup_f64(table, n_dot_v, roughness) -> np.ndarray:
+def transfer_lookup_f64(table: ArrayLike, n_dot_v: ArrayLike, roughness: ArrayLike) -> np.ndarray:
     """Bilinear lookup ``[N, 2, coeff_count]`` in a transfer table, as the kernel does."""
     return _bilinear_f64(table, n_dot_v, roughness)
 
@@ -403,7 +404,8 @@ def _ggx_f64(alpha: float, n_dot_v: float, l: np.ndarray) -> tuple[np.ndarray, n
     return (1.0 - fc) * spec_cos, fc * spec_cos
 
 
-def transfer_rows_f64(order: int, n_dot_v, roughness, *, mu_nodes: int = 512, phi_nodes: int = 1024) -> np.ndarray:
+def transfer_rows_f64(order: int, n_dot_v: ArrayLike, roughness: ArrayLike, *, mu_nodes: int = 512,
+                      phi_nodes: int = 1024) -> np.ndarray:
     """Float64 ``[M, 2, coeff_count]`` rows of the transfer table at ``(n_dot_v [M], roughness [M])``,
     by quadrature over reflected directions (not the table's half-vector lattice).
 
@@ -459,7 +461,8 @@ def auto_roughness(order: int, share: float = AUTO_ENERGY_SHARE) -> float:
     return hi
 
 
-def furnace_glossy_f64(model, n_dot_v, roughness, f0, *, resolution: int = 1024) -> np.ndarray:
+def furnace_glossy_f64(model: GlossyModel | str, n_dot_v: ArrayLike, roughness: ArrayLike, f0: ArrayLike, *,
+                       resolution: int = 1024) -> np.ndarray:
     """What ``model`` returns in a constant environment of radiance 1, ``[M, 3]`` (float64), at
     ``(n_dot_v [M], roughness [M])`` with ``f0`` ``[3]`` or ``[M, 3]`` (derived in docs/accuracy.md)."""
     model = as_enum(GlossyModel, model, "model")

@@ -17,10 +17,15 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import InvalidArgumentError
+
+if TYPE_CHECKING:
+    from .scene import Scene
 
 __all__ = ["ProbeGrid", "ProbeLayout", "WALL_INSET", "DEFAULT_PROBES_LONGEST_AXIS"]
 
@@ -106,7 +111,7 @@ class GridFrame:
     def is_rotated(self) -> bool:
         return not np.allclose(self.rotation, np.eye(3), atol=1e-12)
 
-    def directions_to_local(self, dirs) -> np.ndarray:
+    def directions_to_local(self, dirs: ArrayLike) -> np.ndarray:
         """World directions ``[..., 3]`` in the volume's frame (``rotation.T @ w``)."""
         return np.asarray(dirs, dtype=np.float64) @ self.rotation
 
@@ -135,12 +140,12 @@ class ProbeGrid(GridFrame):
     @classmethod
     def fit(
         cls,
-        scene_or_bounds,
+        scene_or_bounds: Scene | tuple[ArrayLike, ArrayLike],
         *,
-        spacing=None,
-        resolution=None,
+        spacing: float | ArrayLike | None = None,
+        resolution: int | ArrayLike | None = None,
         margin: float = 0.0,
-        rotation=None,
+        rotation: ArrayLike | None = None,
         layout: ProbeLayout | str = ProbeLayout.WALLS,
     ) -> "ProbeGrid":
         """A grid filling a scene's bounds (or ``(lo, hi)``).
@@ -216,7 +221,7 @@ class ProbeGrid(GridFrame):
         """Length of one cell's diagonal, metres."""
         return float(np.linalg.norm(self.spacing))
 
-    def neighbours(self, indices) -> np.ndarray:
+    def neighbours(self, indices: ArrayLike) -> np.ndarray:
         """``[n, 26]`` the lattice neighbours of the probes ``indices [n]``, ascending (x fastest), -1 outside."""
         nx, ny, nz = self.resolution
         c = self.coords(indices)
@@ -226,25 +231,25 @@ class ProbeGrid(GridFrame):
         inside = np.all((nb >= 0) & (nb < np.array([nx, ny, nz])), axis=2)
         return np.where(inside, self.index(nb[..., 0], nb[..., 1], nb[..., 2]), -1)
 
-    def index(self, i, j, k) -> np.ndarray:
+    def index(self, i: ArrayLike, j: ArrayLike, k: ArrayLike) -> np.ndarray:
         """Flat probe index of lattice coordinates (x fastest)."""
         nx, ny, _ = self.resolution
         return np.asarray(i) + nx * (np.asarray(j) + ny * np.asarray(k))
 
-    def coords(self, index) -> np.ndarray:
+    def coords(self, index: ArrayLike) -> np.ndarray:
         """Lattice coordinates ``[..., 3]`` (i, j, k) of flat indices."""
         nx, ny, _ = self.resolution
         idx = np.asarray(index, dtype=np.int64)
         return np.stack([idx % nx, (idx // nx) % ny, idx // (nx * ny)], axis=-1)
 
-    def positions(self, indices=None) -> np.ndarray:
+    def positions(self, indices: ArrayLike | None = None) -> np.ndarray:
         """World positions ``[probe_count, 3]`` float64 (or of the given flat ``indices``)."""
         if indices is None:
             indices = np.arange(self.probe_count, dtype=np.int64)
         local = self.coords(indices) * self.spacing
         return self.origin + local @ self.rotation.T
 
-    def world_to_grid(self, points) -> np.ndarray:
+    def world_to_grid(self, points: ArrayLike) -> np.ndarray:
         """Continuous lattice coordinates ``[..., 3]`` of world points (probe (i, j, k) at integers)."""
         p = np.asarray(points, dtype=np.float64)
         return ((p - self.origin) @ self.rotation) / self.spacing

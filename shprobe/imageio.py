@@ -15,6 +15,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._io import atomic_path
 from .errors import ImageError, InvalidArgumentError
@@ -170,7 +171,7 @@ def read_exr(path: str | os.PathLike, *, allow_negative: bool = False) -> np.nda
     return np.ascontiguousarray(img)
 
 
-def write_exr(path: str | os.PathLike, image, *, half: bool = False) -> Path:
+def write_exr(path: str | os.PathLike, image: ArrayLike, *, half: bool = False) -> Path:
     """Write ``[H, W, 3]`` (or ``[H, W, 4]``) linear image to an EXR file, atomically.
 
     ``half`` stores 16-bit floats. ZIP compression, lossless. A failed write (a full disk)
@@ -200,7 +201,7 @@ def write_exr(path: str | os.PathLike, image, *, half: bool = False) -> Path:
     return target
 
 
-def tonemap(image, *, exposure: float = 0.0, operator: str = "aces") -> np.ndarray:
+def tonemap(image: ArrayLike, *, exposure: float = 0.0, operator: str = "aces") -> np.ndarray:
     """Tone-map linear RGB to display sRGB in [0, 1].
 
     ``exposure`` in stops; ``operator`` one of ``"clamp"``, ``"reinhard"``, ``"aces"``
@@ -222,7 +223,7 @@ def tonemap(image, *, exposure: float = 0.0, operator: str = "aces") -> np.ndarr
     return np.where(y <= 0.0031308, 12.92 * y, 1.055 * np.power(y, 1.0 / 2.4) - 0.055)
 
 
-def write_png(path: str | os.PathLike, image, *, exposure: float = 0.0, operator: str = "aces") -> Path:
+def write_png(path: str | os.PathLike, image: ArrayLike, *, exposure: float = 0.0, operator: str = "aces") -> Path:
     """Write a tone-mapped 8-bit PNG of a linear ``[H, W, 3]`` image, atomically."""
     from PIL import Image
 

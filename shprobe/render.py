@@ -13,21 +13,29 @@ The ``shprobe render SCENE VOLUME --mode ...`` command is built from
 
 from __future__ import annotations
 
+import argparse
 import enum
+import importlib.util
+from typing import Any
 
 import numpy as np
 import warp as wp
 
-from . import query as q
-from ._arrays import as_enum, launch_split, resolve_device
+from ._arrays import DeviceLike, as_enum, launch_split, resolve_device
+from .blend import DEFAULT_BLEND, BlendOptions, add_blend_arguments, blend_from_args, blend_options
 from .camera import Camera, default_camera
-from .errors import InvalidArgumentError
+from .commands._progress import rgb_text
+from .errors import InvalidArgumentError, VolumeFormatError
+from .imageio import write_exr, write_png
+from .launch import VolumeLike, as_volume, host_volume, upload
+from .scene import Scene
 from .kernels import render as krender
+from .scenes import resolve
 from .shade import GlossyModel, glossy_variant, shade_tables
 from .volume import ProbeVolume, volume_scene_mismatch
 
 __all__ = ["RenderMode", "render", "add_volume_arguments", "run_volume_render", "camera_from_args", "camera_text",
-           "check_volume_scene", "TONEMAPS", "DEFAULT_SIZE"]
+           "check_volume_scene", "check_exposure", "require_pillow", "TONEMAPS", "DEFAULT_SIZE"]
 
 TONEMAPS = ("aces", "reinhard", "clamp")
 
@@ -76,92 +84,101 @@ def _materials(scene, dev) -> tuple[krender.MaterialData, list]:
 
 
 def render(
-    scene,
-    volume,
+    scene: Scene,
+    volume: VolumeLike,
     camera: Camera,
     *,
-    mode=RenderMode.FULL,
-    glossy_model=GlossyModel.AUTO,
+    mode: RenderMode | str = RenderMode.FULL,
+    glossy_model: GlossyModel | str = GlossyModel.AUTO,
     supersample: int = 1,
     probe_radius: float | None = None,
-    normal_bias: float | None = None,
-    view_bias: float | None = None,
-    validity: bool = True,
-    backface: bool = True,
-    visibility: bool = True,
-    device=None,
+    blend: BlendOptions = DEFAULT_BLEND,
+    device: DeviceLike = None,
     threads: int | None = None,
-    warp_scene=None,
+    warp_scene: Any = None,
     probe_walk: bool | None = None,
+    **deprecated: Any,
 ) -> np.ndarray:
     """Render ``scene`` lit by ``volume`` through ``camera``: ``[height, width, 3]`` float32 linear.
 
     ``mode`` a :class:`RenderMode`; ``supersample`` k shoots k x k stratified rays per pixel
     (box filter); ``probe_radius`` (metres, RenderMode.PROBES) defaults to
-    :data:`PROBE_RADIUS_FRACTION` of the smallest probe spacing. The blend options are those
-    of :func:`shprobe.query.irradiance` (the VALIDITY mode blends with trilinear weights
-    only, so every probe that touches a surface shows). ``warp_scene``: an already uploaded
+    :data:`PROBE_RADIUS_FRACTION` of the smallest probe spacing. ``blend``: the
+    :class:`~shprobe.blend.BlendOptions` of :func:`shprobe.query.irradiance` (its old keywords
+    work, deprecated; the VALIDITY mode blends with trilinear weights only, so every probe that
+    touches a surface shows). ``probe_walk``: find probe spheres by walking the lattice (default:
+    where that is exact) rather than testing every probe. ``warp_scene``: an already uploaded
     ``scene.to_warp(device)`` to reuse. A volume baked for another scene (its recorded scene
     fingerprint differs from ``scene.fingerprint()``) raises :class:`InvalidArgumentError`; one
     that records no fingerprint is taken to belong to ``scene``.
     """
     if not isinstance(camera, Camera):
         raise InvalidArgumentError("camera", f"must be a shprobe.Camera, got {type(camera).__name__}")
-    volume = q.as_volume(volume)
+    volume = as_volume(volume)
+    blend = blend_options(blend, deprecated, "render")
     mode = as_enum(RenderMode, mode, "mode")
     glossy_model = as_enum(GlossyModel, glossy_model, "glossy_model")
     if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) or not 1 <= supersample <= 16:
         raise InvalidArgumentError("supersample", f"must be an integer in 1..16, got {supersample!r}")
     dev = resolve_device(device)
-    host_vol = q._host_volume(volume)
+    host_vol = host_volume(volume)
     mismatch = volume_scene_mismatch(host_vol, scene)
     if mismatch is not None:
         raise InvalidArgumentError("volume", f"{mismatch}; render it in the scene it was baked from")
-    spacing = float(np.min(host_vol.grid.spacing))
-    if probe_radius is None:
-        probe_radius = PROBE_RADIUS_FRACTION * spacing
-    probe_radius = float(probe_radius)
-    if not np.isfinite(probe_radius) or probe_radius <= 0:
-        raise InvalidArgumentError("probe_radius", f"must be a positive number of metres, got {probe_radius}")
+    probe_radius = _probe_radius(probe_radius, host_vol)
     if mode is RenderMode.VALIDITY:
-        validity = backface = visibility = False
-        normal_bias = view_bias = 0.0
-    nb, vb = q.default_biases(host_vol, normal_bias, view_bias, visibility=visibility, has_view=True)
-    dv = q.upload(volume, dev)
-    data = dv.data(normal_bias=nb, view_bias=vb, validity=validity, backface=backface, visibility=visibility)
+        blend = BlendOptions.trilinear()
+    dv = upload(volume, dev)
+    data = dv.blend_data(blend, has_view=True)
     tables = shade_tables(dv.order, model=glossy_model, device=dev)
     ws = warp_scene if warp_scene is not None else scene.to_warp(dev)
     mats, _keep = _materials(scene, dev)
     states = wp.array(host_vol.state.astype(np.int32), dtype=wp.int32, device=dev)
-
-    w, h = int(camera.width), int(camera.height)
     k = int(supersample)
+    origins, dirs = _pixel_rays(camera, k, dev)
+    lo, hi = scene.bounds
+    t_max = max(10.0 * float(np.linalg.norm(np.concatenate([hi - lo, np.asarray(camera.eye) - lo]))), 1.0)
+    out = wp.empty(origins.shape[0], dtype=wp.vec3, device=dev)
+    split = {} if threads is None else {"threads": threads}
+    walk = int(probe_walk if probe_walk is not None else _walk_is_exact(probe_radius, host_vol))
+    launch_split(krender.render_kernel(dv.order, glossy_variant(glossy_model)), origins.shape[0],
+                 [ws.data, mats, data, tables, states, origins, dirs, _MODE_INT[mode], probe_radius, walk, t_max],
+                 [out], device=dev, min_chunk=256, **split)
+    img = out.numpy().astype(np.float64).reshape(int(camera.height), int(camera.width), k * k, 3).mean(axis=2)
+    return img.astype(np.float32)
+
+
+def _probe_radius(probe_radius: float | None, volume: ProbeVolume) -> float:
+    """The probe spheres' radius, metres: the given one checked, else :data:`PROBE_RADIUS_FRACTION` of the spacing."""
+    if probe_radius is None:
+        probe_radius = PROBE_RADIUS_FRACTION * float(np.min(volume.grid.spacing))
+    probe_radius = float(probe_radius)
+    if not np.isfinite(probe_radius) or probe_radius <= 0:
+        raise InvalidArgumentError("probe_radius", f"must be a positive number of metres, got {probe_radius}")
+    return probe_radius
+
+
+def _walk_is_exact(probe_radius: float, volume: ProbeVolume) -> bool:
+    """Whether walking the lattice finds every probe sphere: each stays inside the cells around its lattice point."""
+    reach = (probe_radius + np.abs(volume.offsets).max(initial=0.0)) / volume.grid.spacing
+    return bool(np.all(reach < 0.999))
+
+
+def _pixel_rays(camera: Camera, k: int, dev) -> tuple[wp.array, wp.array]:
+    """Origins and directions ``[width * height * k * k]`` vec3 of ``k x k`` stratified rays per pixel, pixel-major."""
+    w, h = int(camera.width), int(camera.height)
     offs = (np.arange(k) + 0.5) / k
     sub = np.stack(np.meshgrid(offs, offs, indexing="xy"), axis=-1).reshape(-1, 2)  # [k*k, 2]
     pixels = np.repeat(np.arange(w * h, dtype=np.int64), k * k)
-    offsets = np.tile(sub, (w * h, 1))
-    origins, dirs = camera.generate_rays(pixels, offsets)
-    lo, hi = scene.bounds
-    extent = float(np.linalg.norm(np.concatenate([hi - lo, np.asarray(camera.eye) - lo])))
-    t_max = max(10.0 * extent, 1.0)
-    o_w = wp.array(origins.astype(np.float32), dtype=wp.vec3, device=dev)
-    d_w = wp.array(dirs.astype(np.float32), dtype=wp.vec3, device=dev)
-    out = wp.empty(pixels.shape[0], dtype=wp.vec3, device=dev)
-    split = {} if threads is None else {"threads": threads}
-    # walking the lattice is exact while a sphere stays inside the cells around its lattice point
-    reach = (probe_radius + np.abs(host_vol.offsets).max(initial=0.0)) / host_vol.grid.spacing
-    walk = int(probe_walk if probe_walk is not None else bool(np.all(reach < 0.999)))
-    launch_split(krender.render_kernel(dv.order, glossy_variant(glossy_model)), pixels.shape[0],
-                 [ws.data, mats, data, tables, states, o_w, d_w, _MODE_INT[mode], probe_radius, walk, t_max], [out],
-                 device=dev, min_chunk=256, **split)
-    img = out.numpy().astype(np.float64).reshape(h, w, k * k, 3).mean(axis=2)
-    return img.astype(np.float32)
+    origins, dirs = camera.generate_rays(pixels, np.tile(sub, (w * h, 1)))
+    return (wp.array(origins.astype(np.float32), dtype=wp.vec3, device=dev),
+            wp.array(dirs.astype(np.float32), dtype=wp.vec3, device=dev))
 
 
 # --------------------------------------------------------------------------- command line
 
 
-def check_exposure(exposure) -> float:
+def check_exposure(exposure: Any) -> float:
     """``--exposure`` as stops in [-64, 64], checked before a render so a bad value loses no work."""
     try:
         value = float(exposure or 0.0)
@@ -172,11 +189,17 @@ def check_exposure(exposure) -> float:
     return value
 
 
+def require_pillow() -> None:
+    """Refuse ``--png`` before any work where Pillow, which writes PNGs, is not installed."""
+    if importlib.util.find_spec("PIL") is None:
+        raise InvalidArgumentError("--png", "PNG output needs Pillow, which is not installed")
+
+
 def _has_option(parser, option: str) -> bool:
     return option in getattr(parser, "_option_string_actions", {})
 
 
-def add_volume_arguments(parser, mode_group=None) -> None:
+def add_volume_arguments(parser: argparse.ArgumentParser, mode_group: Any = None) -> None:
     """Add the probe-volume rendering options to a ``shprobe render`` parser.
 
     Adds the optional positional ``VOLUME`` and ``--mode`` (into ``mode_group``, the
@@ -196,11 +219,7 @@ def add_volume_arguments(parser, mode_group=None) -> None:
     parser.add_argument("--supersample", type=int, default=1, metavar="K", help="K x K rays per pixel (default 1)")
     parser.add_argument("--probe-radius", type=float, default=None, metavar="M",
                         help="probe sphere radius in --mode probes, metres (default 0.12 x spacing)")
-    parser.add_argument("--normal-bias", type=float, default=None, metavar="M", help="normal bias, metres")
-    parser.add_argument("--view-bias", type=float, default=None, metavar="M", help="view bias, metres")
-    parser.add_argument("--no-validity", action="store_true", help="blend invalid probes too")
-    parser.add_argument("--no-backface", action="store_true", help="no back-face weighting")
-    parser.add_argument("--no-visibility", action="store_true", help="no Chebyshev visibility weighting")
+    add_blend_arguments(parser)
     if not _has_option(parser, "--device"):
         parser.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device (default cpu)")
     if not _has_option(parser, "--tonemap"):
@@ -211,7 +230,7 @@ def add_volume_arguments(parser, mode_group=None) -> None:
 DEFAULT_SIZE = (256, 256)
 
 
-def camera_from_args(args, scene) -> tuple[Camera, bool]:
+def camera_from_args(args: argparse.Namespace, scene: Scene) -> tuple[Camera, bool]:
     """The camera of a ``shprobe render`` command and whether it is the default one.
 
     ``--camera EYE TARGET FOV`` (with ``--up``) when given, else the scene's default view
@@ -232,28 +251,20 @@ def camera_text(camera: Camera) -> str:
     return " ".join(f"{float(v):.4g}" for v in nums)
 
 
-def check_volume_scene(volume: ProbeVolume, scene, volume_path, scene_name) -> None:
+def check_volume_scene(volume: ProbeVolume, scene: Scene, volume_path: Any, scene_name: str) -> None:
     """Refuse, naming the file, a volume baked for another scene than ``scene`` (as ``shprobe validate`` does)."""
-    from .errors import VolumeFormatError
     if volume_scene_mismatch(volume, scene) is not None:
         raise VolumeFormatError(
             volume_path, f"was baked for another scene than {scene_name} (scene fingerprints differ); "
             "render it with the scene it was baked from")
 
 
-def run_volume_render(args) -> int:
+def run_volume_render(args: argparse.Namespace) -> int:
     """Run ``shprobe render SCENE VOLUME --mode ...`` from parsed ``args``; writes the EXR (and PNG)."""
-    from .commands._progress import rgb_text
-    from .imageio import write_exr, write_png
-    from .scenes import resolve
-
     if getattr(args, "volume", None) is None:
         raise InvalidArgumentError("VOLUME", "--mode needs a probe volume file after SCENE")
     if getattr(args, "png", None):
-        try:
-            import PIL  # noqa: F401
-        except ImportError:
-            raise InvalidArgumentError("--png", "PNG output needs Pillow, which is not installed") from None
+        require_pillow()
         check_exposure(getattr(args, "exposure", 0.0))
     tonemap = getattr(args, "tonemap", "aces") or "aces"
     if tonemap not in TONEMAPS:
@@ -265,10 +276,8 @@ def run_volume_render(args) -> int:
     camera, default = camera_from_args(args, scene)
     mode = args.mode or RenderMode.FULL.value
     image = render(
-        scene, volume, camera, mode=mode, glossy_model=args.glossy_model,
-        supersample=args.supersample, probe_radius=args.probe_radius, normal_bias=args.normal_bias,
-        view_bias=args.view_bias, validity=not args.no_validity, backface=not args.no_backface,
-        visibility=not args.no_visibility, device=getattr(args, "device", None) or "cpu",
+        scene, volume, camera, mode=mode, glossy_model=args.glossy_model, supersample=args.supersample,
+        probe_radius=args.probe_radius, blend=blend_from_args(args), device=getattr(args, "device", None) or "cpu",
         threads=getattr(args, "threads", None),
     )
     write_exr(args.output, image)

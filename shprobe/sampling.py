@@ -1,6 +1,6 @@
 """Monte Carlo sampling and microfacet BRDF math, float64 numpy, with no scene knowledge.
 
-Seeded points in a scene are drawn by :mod:`shprobe.validation.points`.
+Seeded points in a scene are drawn by :mod:`shprobe.points`.
 
 Every sampler maps uniforms ``u`` in [0, 1) to directions and returns the solid-angle pdf
 of what it produced. Local frames put the normal on **+z** (the world frame of
@@ -107,13 +107,13 @@ def sample_uniform_sphere(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return d, np.full(d.shape[0], UNIFORM_SPHERE_PDF)
 
 
-def roughness_to_alpha(roughness) -> np.ndarray:
+def roughness_to_alpha(roughness: float | np.ndarray) -> np.ndarray:
     """GGX width ``alpha = roughness**2`` of perceptual roughness."""
     r = np.asarray(roughness, dtype=np.float64)
     return r * r
 
 
-def ggx_d(cos_h: np.ndarray, alpha) -> np.ndarray:
+def ggx_d(cos_h: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
     """GGX normal distribution ``D`` at half vectors with ``n.h = cos_h`` (0 below the surface)."""
     c = np.asarray(cos_h, dtype=np.float64)
     a2 = np.asarray(alpha, dtype=np.float64) ** 2
@@ -121,7 +121,7 @@ def ggx_d(cos_h: np.ndarray, alpha) -> np.ndarray:
     return np.where(c > 0.0, a2 / (np.pi * denom * denom), 0.0)
 
 
-def smith_lambda(cos_theta: np.ndarray, alpha) -> np.ndarray:
+def smith_lambda(cos_theta: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
     """Smith's ``Lambda`` of GGX for a direction at ``cos_theta`` from the normal (> 0)."""
     c = np.clip(np.asarray(cos_theta, dtype=np.float64), 1e-150, 1.0)
     a2 = np.asarray(alpha, dtype=np.float64) ** 2
@@ -129,13 +129,13 @@ def smith_lambda(cos_theta: np.ndarray, alpha) -> np.ndarray:
     return 0.5 * (np.sqrt(1.0 + a2 * tan2) - 1.0)
 
 
-def smith_g1(cos_theta: np.ndarray, alpha) -> np.ndarray:
+def smith_g1(cos_theta: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
     """Smith masking ``G1 = 1 / (1 + Lambda)`` (0 for directions below the surface)."""
     c = np.asarray(cos_theta, dtype=np.float64)
     return np.where(c > 0.0, 1.0 / (1.0 + smith_lambda(c, alpha)), 0.0)
 
 
-def smith_g2(cos_o: np.ndarray, cos_i: np.ndarray, alpha) -> np.ndarray:
+def smith_g2(cos_o: np.ndarray, cos_i: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
     """Height-correlated Smith shadowing-masking ``1 / (1 + Lambda(wo) + Lambda(wi))``."""
     co = np.asarray(cos_o, dtype=np.float64)
     ci = np.asarray(cos_i, dtype=np.float64)
@@ -155,7 +155,7 @@ def reflect(v: np.ndarray, h: np.ndarray) -> np.ndarray:
     return 2.0 * np.einsum("ij,ij->i", v, h)[:, None] * h - v
 
 
-def sample_ggx_vndf(wo: np.ndarray, alpha, u: np.ndarray) -> np.ndarray:
+def sample_ggx_vndf(wo: np.ndarray, alpha: float | np.ndarray, u: np.ndarray) -> np.ndarray:
     """Half vectors ``[N, 3]`` (local, +z normal) distributed as GGX visible normals seen from ``wo`` ``[N, 3]``.
 
     Heitz 2018, listing 1, isotropic; ``wo`` must be in the upper hemisphere.
@@ -185,7 +185,7 @@ def sample_ggx_vndf(wo: np.ndarray, alpha, u: np.ndarray) -> np.ndarray:
     return ne / np.linalg.norm(ne, axis=1, keepdims=True)
 
 
-def ggx_vndf_pdf(wo: np.ndarray, h: np.ndarray, alpha) -> np.ndarray:
+def ggx_vndf_pdf(wo: np.ndarray, h: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
     """Pdf ``G1(wo) max(0, wo.h) D(h) / (n.wo)`` of :func:`sample_ggx_vndf` over half vectors (local frames)."""
     wo = np.asarray(wo, dtype=np.float64)
     h = np.asarray(h, dtype=np.float64)
@@ -195,7 +195,7 @@ def ggx_vndf_pdf(wo: np.ndarray, h: np.ndarray, alpha) -> np.ndarray:
     return np.where(cos_o > 0.0, smith_g1(cos_o, alpha) * wo_h * ggx_d(h[:, 2], alpha) / safe, 0.0)
 
 
-def ggx_reflection_pdf(wo: np.ndarray, wi: np.ndarray, alpha) -> np.ndarray:
+def ggx_reflection_pdf(wo: np.ndarray, wi: np.ndarray, alpha: float | np.ndarray) -> np.ndarray:
     """Solid-angle pdf of ``wi = reflect(wo, h)`` with ``h`` from :func:`sample_ggx_vndf`: ``G1(wo) D(h) / (4 n.wo)``."""
     wo = np.asarray(wo, dtype=np.float64)
     wi = np.asarray(wi, dtype=np.float64)
@@ -208,7 +208,7 @@ def ggx_reflection_pdf(wo: np.ndarray, wi: np.ndarray, alpha) -> np.ndarray:
     return np.where(ok, smith_g1(cos_o, alpha) * ggx_d(h[:, 2], alpha) / (4.0 * safe), 0.0)
 
 
-def ggx_brdf_cos(wo: np.ndarray, wi: np.ndarray, alpha, f0: np.ndarray) -> np.ndarray:
+def ggx_brdf_cos(wo: np.ndarray, wi: np.ndarray, alpha: float | np.ndarray, f0: np.ndarray) -> np.ndarray:
     """``f(wo, wi) (n.wi)`` ``[N, 3]`` of the GGX specular BRDF ``D G2 F / (4 (n.wo)(n.wi))`` (local frames).
 
     Fresnel is evaluated at ``wo.h``; zero when either direction is below the surface.

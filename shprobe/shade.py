@@ -19,14 +19,16 @@ roughness; bilinear lookups in the kernels' DFG and transfer tables; the rotatio
 from __future__ import annotations
 
 import enum
+from typing import Any
 
 import numpy as np
 import warp as wp
 
-from . import query as q
-from ._arrays import (as_enum, check_array, check_device_array, device_vec3_view, is_warp_array, launch_split,
-                      resolve_device)
-from .errors import InvalidArgumentError
+from ._arrays import DeviceLike, as_enum, check_array, is_warp_array, launch_split, resolve_device
+from .blend import DEFAULT_BLEND, BlendOptions, blend_options
+from .launch import (DEFAULT_CHUNK_SIZE, RowKind, VolumeLike, as_volume, check_chunk_size, check_colors,
+                     check_fractions, check_points, host_volume, launch_device, prepare_inputs, run_pointwise, upload)
+from .query import blend_weights_f64, irradiance, irradiance_f64
 from .glossy import (DFG_SAMPLES, DFG_SIZE, LOBE_ROWS, MIN_N_DOT_V, TRANSFER_SIZE, GlossyModel, auto_roughness,
                      dfg_lookup_f64, dfg_scaled,
                      dfg_table, dfg_table_f64, lobe_table, lobe_zonal_f64, lookup_table, transfer_lookup_f64,
@@ -84,12 +86,12 @@ _VARIANT = {GlossyModel.SPLIT_SUM: kshade.GLOSSY_ZONAL, GlossyModel.COSINE_PREFI
             GlossyModel.SH_TRANSFER: kshade.GLOSSY_TRANSFER, GlossyModel.AUTO: kshade.GLOSSY_AUTO}
 
 
-def glossy_variant(model) -> int:
+def glossy_variant(model: GlossyModel | str) -> int:
     """The shade kernels' variant (``GLOSSY_ZONAL``, ...) of a :class:`GlossyModel`."""
     return _VARIANT[as_enum(GlossyModel, model, "glossy_model")]
 
 
-def shade_tables(order: int, *, model=GlossyModel.SPLIT_SUM, device=None,
+def shade_tables(order: int, *, model: GlossyModel | str = GlossyModel.SPLIT_SUM, device: DeviceLike = None,
                  disk_cache: bool | None = None) -> kshade.ShadeTables:
     """The :class:`~shprobe.kernels.shade.ShadeTables` struct for ``order`` and ``model`` on ``device`` (cached).
 
@@ -122,7 +124,8 @@ def shade_tables(order: int, *, model=GlossyModel.SPLIT_SUM, device=None,
 # --------------------------------------------------------------------------- prefiltered environment
 
 
-def prefilter(coeffs, dirs, roughness, *, model=GlossyModel.SPLIT_SUM, device=None) -> np.ndarray:
+def prefilter(coeffs: Any, dirs: Any, roughness: Any, *, model: GlossyModel | str = GlossyModel.SPLIT_SUM,
+              device: DeviceLike = None) -> np.ndarray:
     """Prefiltered radiance ``[N, 3]`` float32 of one radiance SH set ``[coeff_count, 3]`` along ``dirs`` ``[N, 3]``.
 
     ``sum_lm Lambda_l(roughness) L_lm Y_lm(d)`` with the tabulated lobe of ``model``;
@@ -130,8 +133,8 @@ def prefilter(coeffs, dirs, roughness, *, model=GlossyModel.SPLIT_SUM, device=No
     """
     c = check_array("coeffs", coeffs, shape=(None, 3))
     order = order_of(c.shape[0], "coeffs")
-    d = q.check_points("dirs", dirs, nonzero=True)
-    rough = _per_point("roughness", roughness, d.shape[0])
+    d = check_points("dirs", dirs, nonzero=True)
+    rough = check_fractions("roughness", roughness, d.shape[0])
     dev = resolve_device(device)
     tables = shade_tables(order, model=model, device=dev)
     out = wp.empty(d.shape[0], dtype=wp.vec3, device=dev)
@@ -143,12 +146,13 @@ def prefilter(coeffs, dirs, roughness, *, model=GlossyModel.SPLIT_SUM, device=No
     return out.numpy().reshape(-1, 3)
 
 
-def prefilter_f64(coeffs, dirs, roughness, *, model=GlossyModel.SPLIT_SUM) -> np.ndarray:
+def prefilter_f64(coeffs: Any, dirs: Any, roughness: Any, *,
+                  model: GlossyModel | str = GlossyModel.SPLIT_SUM) -> np.ndarray:
     """Float64 :func:`prefilter` with the lobe factors integrated at the exact roughness."""
     c = check_array("coeffs", coeffs, shape=(None, 3))
     order = order_of(c.shape[0], "coeffs")
-    d = q.check_points("dirs", dirs, nonzero=True)
-    rough = _per_point("roughness", roughness, d.shape[0])
+    d = check_points("dirs", dirs, nonzero=True)
+    rough = check_fractions("roughness", roughness, d.shape[0])
     lam = lobe_zonal_f64(rough, order, model=model)  # [N, L+1]
     lam_k = np.repeat(lam, 2 * np.arange(order + 1) + 1, axis=1)
     return (eval_basis_f64(d, order) * lam_k) @ c
@@ -157,80 +161,57 @@ def prefilter_f64(coeffs, dirs, roughness, *, model=GlossyModel.SPLIT_SUM) -> np
 # --------------------------------------------------------------------------- shading
 
 
-def _per_point(name: str, value, count: int, *, lo: float = 0.0, hi: float = 1.0) -> np.ndarray:
-    a = check_array(name, value)
-    if a.ndim == 0:
-        a = np.full(count, float(a))
-    if a.shape != (count,):
-        raise InvalidArgumentError(name, f"must be a scalar or have shape [{count}], got {list(a.shape)}")
-    if np.any(a < lo) or np.any(a > hi):
-        raise InvalidArgumentError(name, f"must lie in [{lo}, {hi}]")
-    return a
-
-
-def _colors(name: str, value, count: int) -> np.ndarray:
-    a = check_array(name, value)
-    if a.shape == (3,):
-        a = np.broadcast_to(a, (count, 3))
-    if a.shape != (count, 3):
-        raise InvalidArgumentError(name, f"must have shape [3] or [{count}, 3], got {list(a.shape)}")
-    if np.any(a < 0):
-        raise InvalidArgumentError(name, "must be non-negative")
-    return np.ascontiguousarray(a)
-
-
 def shade(
-    volume,
-    points,
-    normals,
-    view_dirs,
-    base_color,
-    roughness,
-    metallic,
+    volume: VolumeLike,
+    points: Any,
+    normals: Any,
+    view_dirs: Any,
+    base_color: Any,
+    roughness: Any,
+    metallic: Any,
     *,
-    mode=ShadeMode.FULL,
-    glossy_model=GlossyModel.AUTO,
-    normal_bias: float | None = None,
-    view_bias: float | None = None,
-    validity: bool = True,
-    backface: bool = True,
-    visibility: bool = True,
-    device=None,
+    mode: ShadeMode | str = ShadeMode.FULL,
+    glossy_model: GlossyModel | str = GlossyModel.AUTO,
+    blend: BlendOptions = DEFAULT_BLEND,
+    device: DeviceLike = None,
     threads: int | None = None,
-    chunk_size: int = q.DEFAULT_CHUNK_SIZE,
-):
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    **deprecated: Any,
+) -> np.ndarray | wp.array:
     """Outgoing radiance ``[N, 3]`` (float32, W/(sr m^2)) towards ``view_dirs`` of points lit by ``volume``.
 
     ``points``, ``normals``, ``view_dirs`` (towards the viewer) ``[N, 3]``; ``base_color``
     ``[3]`` or ``[N, 3]`` linear RGB; ``roughness`` and ``metallic`` scalars or ``[N]`` in
-    [0, 1]. ``mode`` a :class:`ShadeMode`, ``glossy_model`` a :class:`GlossyModel`; the
-    blend options are those of :func:`shprobe.query.irradiance`. Warp inputs (all seven
-    arrays as float32 device arrays: ``vec3`` for the vectors and colours, ``float32`` for
-    roughness and metallic) are used without copies and give a Warp result.
+    [0, 1]. ``mode`` a :class:`ShadeMode`, ``glossy_model`` a :class:`GlossyModel`; ``blend``
+    the :class:`~shprobe.blend.BlendOptions` of :func:`shprobe.query.irradiance` (its old
+    keywords work, deprecated), ``device``, ``threads`` and ``chunk_size`` as there. Warp inputs
+    (all seven arrays as float32 device arrays: ``vec3`` for the vectors and colours,
+    ``float32`` for roughness and metallic) are used without copies and give a Warp result.
 
     A volume that stores an irradiance encoding (:func:`shprobe.volume.encode_volume`) takes its
     irradiance, and so the diffuse term, from the encoding (:func:`shprobe.query.irradiance`);
     the glossy term always uses its SH coefficients.
     """
-    volume = q.as_volume(volume)
+    volume = as_volume(volume)
+    blend = blend_options(blend, deprecated, "shade")
     mode = as_enum(ShadeMode, mode, "mode")
     glossy_model = as_enum(GlossyModel, glossy_model, "glossy_model")
-    blend = dict(normal_bias=normal_bias, view_bias=view_bias, validity=validity, backface=backface,
-                 visibility=visibility, device=device, threads=threads, chunk_size=chunk_size)
+    where = dict(device=device, threads=threads, chunk_size=chunk_size)
     if volume.encoding is not None and mode is not ShadeMode.GLOSSY:
         return _shade_encoded(volume, points, normals, view_dirs, base_color, roughness, metallic, mode,
-                              glossy_model, blend)
-    return _shade_sh(volume, points, normals, view_dirs, base_color, roughness, metallic, mode, glossy_model, **blend)
+                              glossy_model, blend, where)
+    return _shade_sh(volume, points, normals, view_dirs, base_color, roughness, metallic, mode, glossy_model, blend,
+                     **where)
 
 
 def _shade_encoded(volume, points, normals, view_dirs, base_color, roughness, metallic, mode: ShadeMode,
-                   glossy_model: GlossyModel, blend: dict):
+                   glossy_model: GlossyModel, blend: BlendOptions, where: dict):
     """:func:`shade` of a volume with an encoding: the irradiance from it, the glossy term from the SH."""
-    e = q.irradiance(volume, points, normals, view_dirs=view_dirs, **blend)
+    e = irradiance(volume, points, normals, view_dirs=view_dirs, blend=blend, **where)
     glossy = None
     if mode is ShadeMode.FULL:
         glossy = shade(volume, points, normals, view_dirs, base_color, roughness, metallic, mode=ShadeMode.GLOSSY,
-                       glossy_model=glossy_model, **blend)
+                       glossy_model=glossy_model, blend=blend, **where)
     if is_warp_array(e):
         out = wp.empty_like(e)
         dev = e.device
@@ -241,81 +222,61 @@ def _shade_encoded(volume, points, normals, view_dirs, base_color, roughness, me
     count = e.shape[0]
     if mode is ShadeMode.IRRADIANCE:
         return e
-    color = _colors("base_color", base_color, count)
-    metal = _per_point("metallic", metallic, count)[:, None]
+    color = check_colors("base_color", base_color, count)
+    metal = check_fractions("metallic", metallic, count)[:, None]
     diffuse = (color * (1.0 - metal) / np.pi * e).astype(np.float32)
     return diffuse if glossy is None else diffuse + glossy
 
 
 def _shade_sh(volume, points, normals, view_dirs, base_color, roughness, metallic, mode: ShadeMode,
-              glossy_model: GlossyModel, *, normal_bias, view_bias, validity, backface, visibility, device, threads,
-              chunk_size):
+              glossy_model: GlossyModel, blend: BlendOptions, *, device, threads, chunk_size):
     """:func:`shade` from the volume's SH coefficients (the one kernel launch)."""
-    chunk_size = q._check_chunk(chunk_size)
-    dev = q._device_for(device, points, normals, view_dirs, base_color)
-    fast = [device_vec3_view(x, dev) for x in (points, normals, view_dirs, base_color)]
-    scalars = [x if is_warp_array(x) and x.device == dev and x.dtype == wp.float32 and x.ndim == 1 else None
-               for x in (roughness, metallic)]
-    warp_out = all(f is not None for f in fast) and all(s is not None for s in scalars)
-    if warp_out:
-        count = fast[0].shape[0]
-        for name, a in zip(("normals", "view_dirs", "base_color", "roughness", "metallic"), fast[1:] + scalars):
-            if a.shape[0] != count:
-                raise InvalidArgumentError(name, f"must have {count} rows to match points, got {a.shape[0]}")
-        for name, a, opts in zip(("points", "normals", "view_dirs", "base_color", "roughness", "metallic"),
-                                 fast + scalars, ({}, {"nonzero": True}, {"nonzero": True}, {"lo": 0.0},
-                                                  {"lo": 0.0, "hi": 1.0}, {"lo": 0.0, "hi": 1.0})):
-            check_device_array(name, a, **opts)
-        arrays = {k: (a, t) for k, a, t in zip(
-            ("points", "normals", "view_dirs", "base_color", "roughness", "metallic"), fast + scalars,
-            (wp.vec3, wp.vec3, wp.vec3, wp.vec3, wp.float32, wp.float32))}
-    else:
-        p = q.check_points("points", points)
-        count = p.shape[0]
-        arrays = {
-            "points": (p, wp.vec3),
-            "normals": (q.check_points("normals", normals, count, nonzero=True), wp.vec3),
-            "view_dirs": (q.check_points("view_dirs", view_dirs, count, nonzero=True), wp.vec3),
-            "base_color": (_colors("base_color", base_color, count), wp.vec3),
-            "roughness": (_per_point("roughness", roughness, count), wp.float32),
-            "metallic": (_per_point("metallic", metallic, count), wp.float32),
-        }
-    nb, vb = q.default_biases(volume, normal_bias, view_bias, visibility=visibility, has_view=True)
-    dv = q.upload(volume, dev)
-    data = dv.data(normal_bias=nb, view_bias=vb, validity=validity, backface=backface, visibility=visibility)
+    chunk_size = check_chunk_size(chunk_size)
+    dev = launch_device(device, points, normals, view_dirs, base_color)
+    count, arrays, warp_out = prepare_inputs(dev, {
+        "points": (points, RowKind.POSITION), "normals": (normals, RowKind.DIRECTION),
+        "view_dirs": (view_dirs, RowKind.DIRECTION), "base_color": (base_color, RowKind.COLOR),
+        "roughness": (roughness, RowKind.FRACTION), "metallic": (metallic, RowKind.FRACTION)})
+    dv = upload(volume, dev)
+    data = dv.blend_data(blend, has_view=True)
     tables = shade_tables(dv.order, model=glossy_model, device=dev)
     if count == 0:
         return wp.empty(0, dtype=wp.vec3, device=dev) if warp_out else np.zeros((0, 3), np.float32)
-    (out,) = q.run_pointwise(kshade.shade_kernel(dv.order, glossy_variant(glossy_model)), dev, [data, tables], arrays, [_MODE_INT[mode]],
-                             count=count, chunk_size=chunk_size, threads=threads, warp_out=warp_out)
+    (out,) = run_pointwise(kshade.shade_kernel(dv.order, glossy_variant(glossy_model)), dev, [data, tables], arrays,
+                           [_MODE_INT[mode]], count=count, chunk_size=chunk_size, threads=threads, warp_out=warp_out)
     return out
 
 
-def shade_f64(volume, points, normals, view_dirs, base_color, roughness, metallic, *, mode=ShadeMode.FULL,
-              glossy_model=GlossyModel.AUTO, dfg=None, transfer=None, **blend_options) -> np.ndarray:
+def shade_f64(volume: VolumeLike, points: Any, normals: Any, view_dirs: Any, base_color: Any, roughness: Any,
+              metallic: Any, *,
+              mode: ShadeMode | str = ShadeMode.FULL, glossy_model: GlossyModel | str = GlossyModel.AUTO,
+              dfg: np.ndarray | None = None, transfer: np.ndarray | None = None, blend: BlendOptions = DEFAULT_BLEND,
+              **deprecated: Any) -> np.ndarray:
     """Float64 numpy mirror of :func:`shade`: the same blend, lobe factors at the exact roughness,
     bilinear lookups in ``dfg`` (default: :func:`~shprobe.glossy.dfg_table` of ``glossy_model``) and
     ``transfer`` (default: :func:`~shprobe.glossy.transfer_table` of the volume's order), and the SH
-    rotation of :func:`shprobe.sh.rotation_matrix`."""
-    vol = q._host_volume(q.as_volume(volume))
+    rotation of :func:`shprobe.sh.rotation_matrix`. ``blend`` as :func:`shade` (its old keywords work,
+    deprecated)."""
+    blend = blend_options(blend, deprecated, "shade_f64")
+    vol = host_volume(as_volume(volume))
     mode = as_enum(ShadeMode, mode, "mode")
     glossy_model = as_enum(GlossyModel, glossy_model, "glossy_model")
-    p = q.check_points("points", points)
+    p = check_points("points", points)
     count = p.shape[0]
-    n = q.check_points("normals", normals, count, nonzero=True)
+    n = check_points("normals", normals, count, nonzero=True)
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
-    wo = q.check_points("view_dirs", view_dirs, count, nonzero=True)
+    wo = check_points("view_dirs", view_dirs, count, nonzero=True)
     wo = wo / np.linalg.norm(wo, axis=1, keepdims=True)
-    color = _colors("base_color", base_color, count)
-    rough = _per_point("roughness", roughness, count)
-    metal = _per_point("metallic", metallic, count)[:, None]
-    idx, w = q.blend_weights_f64(vol, p, n, view_dirs=wo, **blend_options)
+    color = check_colors("base_color", base_color, count)
+    rough = check_fractions("roughness", roughness, count)
+    metal = check_fractions("metallic", metallic, count)[:, None]
+    idx, w = blend_weights_f64(vol, p, n, view_dirs=wo, blend=blend)
     blended = np.einsum("nc,nckm->nkm", w, vol.coefficients.astype(np.float64)[idx])  # [N, K, 3]
     order = vol.order
     reps = 2 * np.arange(order + 1) + 1
     n_local, wo_local = vol.grid.directions_to_local(n), vol.grid.directions_to_local(wo)
     if vol.encoding is not None:  # the irradiance from the encoding, as shade()
-        e = q.irradiance_f64(vol, p, n, view_dirs=wo, **blend_options)
+        e = irradiance_f64(vol, p, n, view_dirs=wo, blend=blend)
     else:
         ya = eval_basis_f64(n_local, order) * np.repeat(cosine_lobe_factors(order), reps)
         e = np.einsum("nk,nkm->nm", ya, blended)

@@ -49,6 +49,7 @@ raises :class:`~shprobe.errors.VolumeFormatError` naming the file when anything 
 from __future__ import annotations
 
 import enum
+import hashlib
 import json
 import os
 import zipfile
@@ -58,6 +59,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import warp as wp
 
 from . import conventions as cv
 from . import sh
@@ -105,18 +107,13 @@ class ProbeState(enum.IntEnum):
 
 
 def _versions() -> dict:
+    # the package's version, read when a file is written: shprobe/__init__.py imports this module
     from . import __version__
 
-    try:
-        import warp
-
-        warp_version = warp.__version__
-    except Exception:  # pragma: no cover - warp is a dependency
-        warp_version = "unknown"
-    return {"shprobe": __version__, "warp": warp_version}
+    return {"shprobe": __version__, "warp": wp.__version__}
 
 
-def write_npz(path, arrays: dict[str, np.ndarray], metadata: dict, *, compress: bool = True) -> Path:
+def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], metadata: dict, *, compress: bool = True) -> Path:
     """Write ``arrays`` and JSON ``metadata`` to ``path`` atomically."""
     payload = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
     payload["metadata"] = np.array(json.dumps(metadata, sort_keys=True))
@@ -126,7 +123,8 @@ def write_npz(path, arrays: dict[str, np.ndarray], metadata: dict, *, compress: 
     return Path(path)
 
 
-def read_npz(path, *, expect_format: str, expect_version: int | tuple[int, ...]) -> tuple[dict[str, np.ndarray], dict]:
+def read_npz(path: str | os.PathLike, *, expect_format: str,
+             expect_version: int | tuple[int, ...]) -> tuple[dict[str, np.ndarray], dict]:
     """Arrays and metadata of a file written by :func:`write_npz`, with format checks
     (``expect_version``: the version, or the versions, accepted)."""
     p = Path(path)
@@ -287,17 +285,15 @@ class ProbeVolume:
         return self.grid.positions() + self.offsets.astype(np.float64)
 
     def _basis(self, dirs, order: int) -> np.ndarray:
-        from . import sh
-
         local = self.grid.directions_to_local(dirs)
         return np.asarray(sh.eval_basis_f64(local, order), dtype=np.float64)
 
-    def radiance(self, probe: int, dirs) -> np.ndarray:
+    def radiance(self, probe: int, dirs: Any) -> np.ndarray:
         """SH reconstruction of probe ``probe``'s radiance along world directions ``[N, 3]`` -> ``[N, 3]``."""
         y = self._basis(dirs, self.order)
         return y @ self.coefficients[int(probe)].astype(np.float64)
 
-    def distance_moments(self, probe: int, dirs) -> np.ndarray:
+    def distance_moments(self, probe: int, dirs: Any) -> np.ndarray:
         """Mean and mean squared hit distance ``[N, 2]`` of probe ``probe`` along world directions
         ``[N, 3]``: a bilinear lookup in its visibility map, else its order-1 SH moments."""
         if self.visibility_map is None:
@@ -306,11 +302,11 @@ class ProbeVolume:
         index = np.full(local.shape[0], int(probe))
         return cv.octahedral_sample(self.visibility_map, index, local)
 
-    def mean_distance(self, probe: int, dirs) -> np.ndarray:
+    def mean_distance(self, probe: int, dirs: Any) -> np.ndarray:
         """Reconstructed mean hit distance ``[N]`` along world directions ``[N, 3]``."""
         return self.distance_moments(probe, dirs)[:, 0]
 
-    def mean_square_distance(self, probe: int, dirs) -> np.ndarray:
+    def mean_square_distance(self, probe: int, dirs: Any) -> np.ndarray:
         """Reconstructed mean squared hit distance ``[N]`` along world directions ``[N, 3]``."""
         return self.distance_moments(probe, dirs)[:, 1]
 
@@ -344,15 +340,9 @@ class ProbeVolume:
             "extra": self.metadata,
         }
 
-    def irradiance(self, points, normals, **options):
-        """Blended irradiance ``[N, 3]`` at ``points`` facing ``normals``.
-
-        Keyword options as :func:`shprobe.query.irradiance` (biases, validity, back-face and
-        visibility weights, device).
-        """
-        from .query import irradiance
-
-        return irradiance(self, points, normals, **options)
+    # ``ProbeVolume.irradiance(points, normals)``, deprecated for :func:`shprobe.irradiance`, is attached
+    # by :mod:`shprobe.query` for one more release: the query layer is built on this module, and a method
+    # here that called back up into it made the two import each other.
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the volume to ``path`` (``.npz``) atomically; returns the path."""
@@ -464,7 +454,8 @@ class VolumeEncodeOptions:
             raise InvalidArgumentError("radiance_samples", f"must be an integer of at least 64, got {n!r}")
 
 
-def encode_volume(volume: ProbeVolume, kind, *, options: VolumeEncodeOptions = VolumeEncodeOptions()) -> ProbeVolume:
+def encode_volume(volume: ProbeVolume, kind: EncodingKind | str, *,
+                  options: VolumeEncodeOptions = VolumeEncodeOptions()) -> ProbeVolume:
     """A copy of ``volume`` whose probes also store the irradiance encoding ``kind`` (an
     :class:`~shprobe.encodings.EncodingKind` or its name), derived from each probe's coefficients.
 
@@ -494,7 +485,7 @@ def encode_volume(volume: ProbeVolume, kind, *, options: VolumeEncodeOptions = V
     return replace(volume, encoding=kind, encoded=encoded, metadata={**volume.metadata, "encoding": info})
 
 
-def encoding_min_order(kind) -> int:
+def encoding_min_order(kind: EncodingKind | str) -> int:
     """The lowest volume order :func:`encode_volume` derives ``kind`` from."""
     return source_order(kind)
 
@@ -523,8 +514,6 @@ def _cap_rows(coeffs: np.ndarray, order: int, options: VolumeEncodeOptions) -> l
 
 def fingerprint_arrays(parts: list[Any]) -> str:
     """A SHA-256 hex digest of numpy arrays / JSON-able values, in order."""
-    import hashlib
-
     h = hashlib.sha256()
     for part in parts:
         if isinstance(part, np.ndarray):
@@ -538,11 +527,12 @@ def fingerprint_arrays(parts: list[Any]) -> str:
     return h.hexdigest()
 
 
-def scene_name(scene) -> str:
+def scene_name(scene: Any) -> str:
+    """A scene's name for messages: its own, its built-in name, else ``(unnamed)``."""
     return getattr(scene, "name", "") or scene.metadata.get("builtin", "") or "(unnamed)"
 
 
-def volume_scene_mismatch(volume: ProbeVolume, scene, fingerprint: str | None = None) -> str | None:
+def volume_scene_mismatch(volume: ProbeVolume, scene: Any, fingerprint: str | None = None) -> str | None:
     """Why ``volume`` was not baked for ``scene`` (the scene fingerprints differ), else None.
 
     ``fingerprint``: the scene's, when already computed. A volume recording no fingerprint is

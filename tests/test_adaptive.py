@@ -8,6 +8,8 @@ import warp as wp
 
 import shprobe
 from shprobe import scenes
+from shprobe.bake import BakeRuntime, BakeSettings
+from shprobe.blend import BlendOptions
 from shprobe.adaptive import (CORNER_OFFSETS, LEVEL_SLACK, AdaptiveGrid, PlacementOptions, grid_from_dict,
                               resolve_placement)
 from shprobe.errors import InvalidArgumentError, VolumeFormatError
@@ -30,7 +32,7 @@ def grid(two_rooms):
 
 @pytest.fixture(scope="module")
 def volume(two_rooms, grid):
-    return shprobe.bake(two_rooms, grid, rays_per_probe=64, bounces=2, seed=3)
+    return shprobe.bake(two_rooms, grid, BakeSettings(rays_per_probe=64, bounces=2, seed=3))
 
 
 def _leaf_boxes(grid):
@@ -171,16 +173,13 @@ def test_indirection_maps_every_point_to_its_leaf(grid, volume, device):
 @pytest.mark.parametrize("layout", ["tables", "probes"])
 @pytest.mark.parametrize("weights", [{}, {"validity": False, "backface": False, "visibility": False},
                                      {"visibility": False}])
-def test_query_matches_float64(volume, device, layout, weights, monkeypatch):
-    import shprobe.query as q
-
-    monkeypatch.setattr(q, "LAYOUT", layout)
+def test_query_matches_float64(volume, device, layout, weights):
     rng = np.random.default_rng(2)
     lo, hi = volume.grid.origin, volume.grid.origin + volume.grid.lattice * volume.grid.lattice_spacing
     p = lo + (hi - lo) * rng.random((3000, 3))
     n = rng.normal(size=(3000, 3))
-    got = irradiance(volume, p, n, device=device, **weights)
-    want = irradiance_f64(volume, p, n, **weights)
+    got = irradiance(volume, p, n, device=device, layout=layout, blend=BlendOptions(**weights))
+    want = irradiance_f64(volume, p, n, blend=BlendOptions(**weights))
     assert np.abs(got - want).max() <= 2e-5 * np.abs(want).max()
 
 
@@ -223,7 +222,7 @@ def test_blend_is_continuous_across_level_boundaries(two_rooms, grid, volume):
     eps = 1e-4 * float(grid.lattice_spacing.min())
     world = lambda x: grid.origin + x @ grid.rotation.T  # noqa: E731
     normals = rng.normal(size=local.shape)
-    off = dict(validity=False, backface=False, visibility=False)
+    off = dict(blend=BlendOptions(validity=False, backface=False, visibility=False))
 
     def jump(vol):
         a = irradiance_f64(vol, world(local - eps * axis_n), normals, **off)
@@ -246,7 +245,7 @@ def test_stitching_shrinks_the_weighted_blends_level_seams(two_rooms, grid, volu
     from shprobe.query import default_biases
 
     loose = AdaptiveGrid.fit(two_rooms, PlacementOptions(seamless=False))
-    unstitched = shprobe.bake(two_rooms, loose, rays_per_probe=64, bounces=2, seed=3)
+    unstitched = shprobe.bake(two_rooms, loose, BakeSettings(rays_per_probe=64, bounces=2, seed=3))
     rng = np.random.default_rng(9)
     local, axis_n = _level_faces(grid, 400, rng)
     normals = rng.normal(size=local.shape)
@@ -288,10 +287,12 @@ def test_bake_resumes_bitwise_and_dilates_on_the_octree(two_rooms, grid, volume,
 
     ck = tmp_path / "ck"
     with pytest.raises(BakeInterrupted):
-        shprobe.bake(two_rooms, grid, rays_per_probe=64, bounces=2, seed=3, brick_size=50, checkpoint=ck,
-                     stop_after_bricks=2)
-    resumed = shprobe.bake(two_rooms, grid, rays_per_probe=64, bounces=2, seed=3, brick_size=70, checkpoint=ck,
-                           resume=True)
+        shprobe.bake(two_rooms, grid,
+                     BakeSettings(rays_per_probe=64, bounces=2, seed=3),
+                     runtime=BakeRuntime(brick_size=50, checkpoint=ck, stop_after_bricks=2))
+    resumed = shprobe.bake(two_rooms, grid,
+                           BakeSettings(rays_per_probe=64, bounces=2, seed=3),
+                           runtime=BakeRuntime(brick_size=70, checkpoint=ck, resume=True))
     assert np.array_equal(resumed.coefficients, volume.coefficients)
     # dilation fills from the probes sharing a leaf, ring by ring (a plain loop as the reference)
     filled = np.ones(grid.probe_count, bool)
@@ -415,7 +416,7 @@ def test_render_draws_an_octree_volume(two_rooms, volume):
 
 def test_format_version_2_files_of_uniform_grids_still_load(two_rooms, tmp_path):
     grid = ProbeGrid.fit(two_rooms, resolution=(3, 2, 2))
-    vol = shprobe.bake(two_rooms, grid, rays_per_probe=16, bounces=1)
+    vol = shprobe.bake(two_rooms, grid, BakeSettings(rays_per_probe=16, bounces=1))
     path = vol.save(tmp_path / "u.npz")
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
@@ -473,3 +474,12 @@ def test_a_probe_density_sets_the_budget_from_the_surface(two_rooms):
         PlacementOptions(probe_budget=100, probe_density=1.0)
     with pytest.raises(InvalidArgumentError):
         PlacementOptions(probe_density=-1.0)
+
+
+def test_octree_names_stay_importable_from_shprobe_adaptive():
+    from shprobe import adaptive, adaptive_octree
+
+    for name in ("CORNER_OFFSETS", "LEVEL_SLACK", "HALVE_FRACTION", "MAX_LEVELS", "MAX_SKIPPED", "MAX_SURFACE_SAMPLES",
+                 "surface_area", "split_priority"):
+        assert getattr(adaptive, name) is getattr(adaptive_octree, name)
+    assert all(hasattr(adaptive, name) for name in adaptive.__all__)

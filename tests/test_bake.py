@@ -3,6 +3,8 @@ inside-geometry probes, determinism, checkpoints and resume, stopping rules, the
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -10,7 +12,8 @@ import shprobe
 from shprobe import ProbeGrid, ProbeVolume, reference, scenes, sh
 from shprobe.scenes import skies
 from shprobe import conventions as cv
-from shprobe.bake import BakeInterrupted, BakeSettings, bake, sky_scene
+from shprobe.bake import BakeInterrupted, BakeRuntime, BakeSettings, bake, sky_scene
+from shprobe.scene.device import BvhConstructor
 from shprobe.errors import InvalidArgumentError, VolumeFormatError
 from shprobe.imageio import read_exr
 from shprobe.scene import EnvironmentLight
@@ -44,7 +47,7 @@ def test_furnace_is_le_over_one_minus_rho():
     radiance = le / (1.0 - rho)
     grid = ProbeGrid.fit(scene, resolution=(2, 2, 2), margin=-0.2)
     # 128 passes: the per-coefficient z-test is then close to normal (and 216 values are tested)
-    vol = bake(scene, grid, rays_per_probe=2048, rays_per_pass=16, bounces=48, order=2, seed=11)
+    vol = bake(scene, grid, BakeSettings(rays_per_probe=2048, rays_per_pass=16, bounces=48, order=2, seed=11))
     assert vol.valid.all() and (vol.state == ProbeState.VALID).all()
     expected = np.zeros((9, 3))
     expected[0] = np.sqrt(4 * np.pi) * radiance
@@ -71,7 +74,8 @@ def _projection_as_sampled(env: EnvironmentLight, order: int, rotation: np.ndarr
 
 
 def _check_sky(env, grid, *, order, rays, rays_per_pass, seed, supersample=(8, 4)):
-    vol = bake(env, grid, rays_per_probe=rays, rays_per_pass=rays_per_pass, bounces=3, order=order, seed=seed)
+    vol = bake(env, grid,
+               BakeSettings(rays_per_probe=rays, rays_per_pass=rays_per_pass, bounces=3, order=order, seed=seed))
     assert vol.metadata["sky_only"] and (vol.state == ProbeState.VALID).all()
     fine = _projection_as_sampled(env, order, grid.rotation, supersample[0])
     coarse = _projection_as_sampled(env, order, grid.rotation, supersample[1])
@@ -106,7 +110,7 @@ def test_sky_with_separate_sun_disc():
     env, sun = skies.procedural_sky_and_sun(height=32, width=64)
     scene = sky_scene(env, sun)
     grid = ProbeGrid(origin=(0, 0, 0), spacing=1.0, resolution=(1, 1, 1))
-    vol = bake(scene, grid, rays_per_probe=4096, rays_per_pass=32, order=1, seed=2)
+    vol = bake(scene, grid, BakeSettings(rays_per_probe=4096, rays_per_pass=32, order=1, seed=2))
     sky = _projection_as_sampled(env, 1, np.eye(3), 8)
     # the disc projects as its power times Y at its direction (disc 3 degrees wide: the
     # spread of Y_1m over it is below 1e-3 relative)
@@ -123,10 +127,11 @@ def test_sky_with_separate_sun_disc():
 def test_cornell_box_matches_embree_reference(cornell):
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
     # 128 passes, so that each standard error is itself known to ~6% and z is close to normal
-    vol = bake(cornell, grid, rays_per_probe=4096, rays_per_pass=32, bounces=5, order=2, seed=21)
+    vol = bake(cornell, grid, BakeSettings(rays_per_probe=4096, rays_per_pass=32, bounces=5, order=2, seed=21))
     valid = np.nonzero(vol.state == ProbeState.VALID)[0]
     pick = valid[np.linspace(0, valid.size - 1, 6).round().astype(int)]
-    ref = reference.probe_sh(cornell, vol.positions()[pick], order=2, spp=8192, seed=5, max_depth=6)
+    ref = reference.probe_sh(cornell, vol.positions()[pick], order=2, spp=8192, seed=5,
+                             paths=reference.PathOptions(max_depth=6))
     combined = np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + ref.stderr**2)
     z = (vol.coefficients[pick] - ref.mean) / combined
     assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
@@ -144,10 +149,11 @@ def test_scene_with_sky_sun_or_leaks_matches_embree_reference(name):
         grid = ProbeGrid(origin=(-4.0, 1.0, -4.0), spacing=(4.0, 1.5, 4.0), resolution=(3, 2, 3))
     else:
         grid = ProbeGrid.fit(scene, resolution=(4, 2, 2))
-    vol = bake(scene, grid, rays_per_probe=4096, rays_per_pass=32, bounces=4, order=2, seed=3)
+    vol = bake(scene, grid, BakeSettings(rays_per_probe=4096, rays_per_pass=32, bounces=4, order=2, seed=3))
     pick = np.nonzero(vol.state == ProbeState.VALID)[0][:6]
     assert pick.size == 6
-    ref = reference.probe_sh(scene, vol.positions()[pick], order=2, spp=8192, seed=5, max_depth=5)
+    ref = reference.probe_sh(scene, vol.positions()[pick], order=2, spp=8192, seed=5,
+                             paths=reference.PathOptions(max_depth=5))
     z = (vol.coefficients[pick] - ref.mean) / np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + ref.stderr**2)
     limit = z_limit(z.size)  # 162 coefficients compared at once
     assert np.all(np.abs(z) < limit), f"max |z| = {np.abs(z).max():.2f} (limit {limit:.2f})"
@@ -159,10 +165,11 @@ def test_rotated_volume_with_geometry_matches_rotated_reference(cornell):
     c, s = np.cos(0.5), np.sin(0.5)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
     grid = ProbeGrid.fit(cornell, resolution=(2, 2, 2), margin=-0.12, rotation=rot, layout="centres")
-    vol = bake(cornell, grid, rays_per_probe=4096, rays_per_pass=32, bounces=3, order=2, seed=6)
+    vol = bake(cornell, grid, BakeSettings(rays_per_probe=4096, rays_per_pass=32, bounces=3, order=2, seed=6))
     pick = np.nonzero(vol.state == ProbeState.VALID)[0][:4]
     assert pick.size == 4
-    ref = reference.probe_sh(cornell, vol.positions()[pick], order=2, spp=8192, seed=2, max_depth=4)
+    ref = reference.probe_sh(cornell, vol.positions()[pick], order=2, spp=8192, seed=2,
+                             paths=reference.PathOptions(max_depth=4))
     turned = np.asarray(sh.rotate(ref.mean, rot.T), dtype=np.float64)  # [P, 9, 3]
     # a rotation mixes coefficients within a band: bound each turned error by its band's RMS
     band_err = np.zeros_like(ref.stderr)
@@ -200,7 +207,7 @@ def _inside_blocks(points: np.ndarray) -> np.ndarray:
 
 def test_probes_inside_blocks_are_relocated_or_dilated(cornell):
     grid = ProbeGrid.fit(cornell, resolution=(8, 8, 8))
-    vol = bake(cornell, grid, rays_per_probe=128, bounces=1, order=1, seed=1)
+    vol = bake(cornell, grid, BakeSettings(rays_per_probe=128, bounces=1, order=1, seed=1))
     lattice = grid.positions()
     inside = _inside_blocks(lattice)
     assert inside.sum() >= 10
@@ -237,31 +244,33 @@ def test_probes_inside_blocks_are_relocated_or_dilated(cornell):
 def test_bitwise_identical_across_threads_and_bricks(cornell):
     grid = ProbeGrid.fit(cornell, resolution=(4, 4, 4))
     opts = dict(rays_per_probe=256, rays_per_pass=32, bounces=3, order=2, seed=7, target_error=0.02)
-    a = bake(cornell, grid, threads=1, **opts)
-    b = bake(cornell, grid, threads=2, brick_size=5, **opts)
-    c = bake(cornell, grid, threads=2, brick_size=64, **opts)
+    a = bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(threads=1))
+    b = bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(threads=2, brick_size=5))
+    c = bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(threads=2, brick_size=64))
     assert (a.state != ProbeState.VALID).any()  # relocation and dilation are part of it
     assert len(np.unique(a.sample_count)) > 1  # and so is the early stop
     assert_identical(a, b)
     assert_identical(a, c)
-    d = bake(cornell, grid, threads=2, **{**opts, "seed": 8})
+    d = bake(cornell, grid, BakeSettings(**{**opts, "seed": 8}), runtime=BakeRuntime(threads=2))
     assert not np.array_equal(a.coefficients, d.coefficients)
     # passes traced one launch each, or several per launch (the default), give the same bits
-    e = bake(cornell, grid, threads=2, passes_per_launch=1, **opts)
-    f = bake(cornell, grid, threads=1, passes_per_launch=3, **opts)
+    e = bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(threads=2, passes_per_launch=1))
+    f = bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(threads=1, passes_per_launch=3))
     assert_identical(a, e)
     assert_identical(a, f)
-    full = {**opts, "target_error": None}
-    assert_identical(bake(cornell, grid, threads=2, passes_per_launch=1, **full), bake(cornell, grid, threads=2, **full))
+    full = BakeSettings(**{**opts, "target_error": None})
+    assert_identical(bake(cornell, grid, full, runtime=BakeRuntime(threads=2, passes_per_launch=1)),
+                     bake(cornell, grid, full, runtime=BakeRuntime(threads=2)))
     with pytest.raises(InvalidArgumentError, match="passes_per_launch"):
-        bake(cornell, grid, passes_per_launch=0, **opts)
+        bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(passes_per_launch=0))
 
 
 def test_target_error_stops_probes_early(cornell):
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
-    full = bake(cornell, grid, rays_per_probe=1024, rays_per_pass=32, bounces=2, order=1, seed=3)
+    full = bake(cornell, grid, BakeSettings(rays_per_probe=1024, rays_per_pass=32, bounces=2, order=1, seed=3))
     target = float(np.median(full.standard_error.reshape(27, -1).max(1))) * 2.0
-    early = bake(cornell, grid, rays_per_probe=1024, rays_per_pass=32, bounces=2, order=1, seed=3, target_error=target)
+    early = bake(cornell, grid,
+                 BakeSettings(rays_per_probe=1024, rays_per_pass=32, bounces=2, order=1, seed=3, target_error=target))
     stopped = early.sample_count < 1024
     assert stopped.any() and early.sample_count.min() >= 4 * 32
     per_probe = early.standard_error.reshape(27, -1).max(1)
@@ -273,8 +282,8 @@ def test_bake_on_device_agrees_with_cpu(cornell, device):
     """The same kernels on ``device`` agree with an independent CPU bake (another seed)."""
     grid = ProbeGrid.fit(cornell, resolution=(2, 2, 2))
     opts = dict(rays_per_probe=2048, rays_per_pass=16, bounces=3, order=1)
-    a = bake(cornell, grid, device=device, seed=1, **opts)
-    b = bake(cornell, grid, device="cpu", seed=2, **opts)
+    a = bake(cornell, grid, BakeSettings(seed=1, **opts), runtime=BakeRuntime(device=device))
+    b = bake(cornell, grid, BakeSettings(seed=2, **opts), runtime=BakeRuntime(device="cpu"))
     both = a.valid & b.valid & (a.state == b.state)
     assert both.sum() >= 6
     z = (a.coefficients[both] - b.coefficients[both]) / np.sqrt(
@@ -288,12 +297,14 @@ def test_bake_on_device_agrees_with_cpu(cornell, device):
 def test_resume_after_stop_is_bitwise_identical(cornell, tmp_path):
     grid = ProbeGrid.fit(cornell, resolution=(4, 3, 3))
     opts = dict(rays_per_probe=128, rays_per_pass=32, bounces=2, order=2, seed=5)
-    whole = bake(cornell, grid, **opts)
+    whole = bake(cornell, grid, BakeSettings(**opts))
     ck = tmp_path / "ck"
     with pytest.raises(BakeInterrupted):
-        bake(cornell, grid, checkpoint=ck, brick_size=7, stop_after_bricks=2, **opts)
+        bake(cornell, grid,
+             BakeSettings(**opts),
+             runtime=BakeRuntime(checkpoint=ck, brick_size=7, stop_after_bricks=2))
     assert len(list(ck.glob("brick_*.npz"))) == 2
-    resumed = bake(cornell, grid, checkpoint=ck, resume=True, brick_size=5, **opts)
+    resumed = bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(checkpoint=ck, resume=True, brick_size=5))
     assert resumed.metadata["resumed_probes"] == 14
     assert_identical(whole, resumed)
     assert not ck.exists()  # removed once complete
@@ -302,7 +313,9 @@ def test_resume_after_stop_is_bitwise_identical(cornell, tmp_path):
 def test_progress_is_reported_after_every_launch(cornell):
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
     seen = []
-    bake(cornell, grid, rays_per_probe=256, rays_per_pass=32, bounces=1, passes_per_launch=2, progress=seen.append)
+    bake(cornell, grid,
+         BakeSettings(rays_per_probe=256, rays_per_pass=32, bounces=1),
+         runtime=BakeRuntime(passes_per_launch=2, progress=seen.append))
     done = [p.probes_done for p in seen]
     assert len(seen) >= 8 // 2 and done == sorted(done)  # 8 passes, two per launch
     assert 0 < done[0] < grid.probe_count and done[-1] == grid.probe_count
@@ -318,8 +331,9 @@ def test_kernel_load_time_is_reported_apart_from_tracing(cornell, monkeypatch):
                         lambda module, device=None: events.append(module.name) or real_load(module, device=device))
     grid = ProbeGrid.fit(cornell, resolution=(2, 2, 2))
     seen = []
-    vol = bake(cornell, grid, rays_per_probe=64, rays_per_pass=32, bounces=1,
-               progress=lambda p: (seen.append(p), events.append("progress")))
+    vol = bake(cornell, grid,
+               BakeSettings(rays_per_probe=64, rays_per_pass=32, bounces=1),
+               runtime=BakeRuntime(progress=lambda p: (seen.append(p), events.append("progress"))))
     load_s = vol.metadata["kernel_load_seconds"]
     assert 0.0 <= load_s <= vol.metadata["bake_seconds_this_run"]
     assert {p.kernel_load_s for p in seen} == {load_s} and all(p.kernel_load_s <= p.elapsed_s for p in seen)
@@ -332,7 +346,7 @@ def test_kernel_load_time_is_reported_apart_from_tracing(cornell, monkeypatch):
 def test_resume_after_exception_in_progress_callback(cornell, tmp_path):
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
     opts = dict(rays_per_probe=128, rays_per_pass=32, bounces=2, order=1, seed=9)
-    whole = bake(cornell, grid, **opts)
+    whole = bake(cornell, grid, BakeSettings(**opts))
     ck = tmp_path / "ck"
     calls = []
 
@@ -345,10 +359,10 @@ def test_resume_after_exception_in_progress_callback(cornell, tmp_path):
             raise Stop
 
     with pytest.raises(Stop):
-        bake(cornell, grid, checkpoint=ck, brick_size=9, progress=progress, **opts)
+        bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(checkpoint=ck, brick_size=9, progress=progress))
     assert all(0 <= c.probes_done <= 27 for c in calls)
     assert calls[-1].rays_traced > 0 and calls[-1].segments_traced > 0
-    resumed = bake(cornell, grid, checkpoint=ck, resume=True, brick_size=9, **opts)
+    resumed = bake(cornell, grid, BakeSettings(**opts), runtime=BakeRuntime(checkpoint=ck, resume=True, brick_size=9))
     assert resumed.metadata["resumed_probes"] == 9
     assert_identical(whole, resumed)
 
@@ -357,17 +371,23 @@ def test_resume_refuses_another_bake(cornell, tmp_path):
     grid = ProbeGrid.fit(cornell, resolution=(2, 2, 2))
     ck = tmp_path / "ck"
     with pytest.raises(BakeInterrupted):
-        bake(cornell, grid, rays_per_probe=64, rays_per_pass=32, checkpoint=ck, brick_size=4, stop_after_bricks=1)
+        bake(cornell, grid,
+             BakeSettings(rays_per_probe=64, rays_per_pass=32),
+             runtime=BakeRuntime(checkpoint=ck, brick_size=4, stop_after_bricks=1))
     with pytest.raises(VolumeFormatError, match="seed differs|settings differs"):
-        bake(cornell, grid, rays_per_probe=64, rays_per_pass=32, seed=3, checkpoint=ck, resume=True)
+        bake(cornell, grid,
+             BakeSettings(rays_per_probe=64, rays_per_pass=32, seed=3),
+             runtime=BakeRuntime(checkpoint=ck, resume=True))
     other = scenes.load("cornell_box", light_scale=2.0)
     with pytest.raises(VolumeFormatError, match="scene_fingerprint differs"):
-        bake(other, grid, rays_per_probe=64, rays_per_pass=32, checkpoint=ck, resume=True)
+        bake(other, grid,
+             BakeSettings(rays_per_probe=64, rays_per_pass=32),
+             runtime=BakeRuntime(checkpoint=ck, resume=True))
 
 
 def test_volume_round_trip_of_a_bake(cornell, tmp_path):
     grid = ProbeGrid.fit(cornell, resolution=(2, 2, 2))
-    vol = bake(cornell, grid, rays_per_probe=64, rays_per_pass=32, bounces=1, order=3)
+    vol = bake(cornell, grid, BakeSettings(rays_per_probe=64, rays_per_pass=32, bounces=1, order=3))
     back = ProbeVolume.load(vol.save(tmp_path / "v.npz"))
     assert_identical(vol, back)
     assert back.settings == vol.settings == BakeSettings(rays_per_probe=64, rays_per_pass=32, bounces=1, order=3).to_dict()
@@ -392,6 +412,7 @@ def test_volume_round_trip_of_a_bake(cornell, tmp_path):
         (dict(no_such_option=1), "no_such_option"),
     ],
 )
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the former keywords are checked too
 def test_bad_arguments(cornell, kwargs, name):
     grid = ProbeGrid.fit(cornell, resolution=(1, 1, 1))
     with pytest.raises(InvalidArgumentError) as e:
@@ -399,6 +420,7 @@ def test_bad_arguments(cornell, kwargs, name):
     assert e.value.argument == name
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_bad_scene_grid_device(cornell):
     grid = ProbeGrid.fit(cornell, resolution=(1, 1, 1))
     with pytest.raises(InvalidArgumentError):
@@ -406,7 +428,7 @@ def test_bad_scene_grid_device(cornell):
     with pytest.raises(InvalidArgumentError):
         bake(cornell, np.zeros((3, 3)))
     with pytest.raises(shprobe.DeviceError):
-        bake(cornell, grid, device="cuda:17")
+        bake(cornell, grid, runtime=BakeRuntime(device="cuda:17"))
     with pytest.raises(InvalidArgumentError):
         bake(cornell, grid, resume=True)
 
@@ -414,7 +436,7 @@ def test_bad_scene_grid_device(cornell):
 def test_grid_beyond_memory_is_refused_before_anything_is_written(cornell, tmp_path):
     huge = ProbeGrid(origin=(0, 0, 0), spacing=1e-4, resolution=(50_000, 50_000, 50_000))
     with pytest.raises(InvalidArgumentError, match="GiB") as info:
-        bake(cornell, huge, checkpoint=tmp_path / "ckpt")
+        bake(cornell, huge, runtime=BakeRuntime(checkpoint=tmp_path / "ckpt"))
     assert info.value.argument == "grid" and not (tmp_path / "ckpt").exists()
 
 
@@ -467,22 +489,24 @@ def test_cli_resume_continues_an_interrupted_bake(tmp_path, capsys, cornell):
     opts = dict(rays_per_probe=128, bounces=2, order=1, seed=4)  # the CLI's default rays per pass
     # an interrupted CLI bake leaves exactly this checkpoint behind
     with pytest.raises(BakeInterrupted):
-        bake(cornell, grid, checkpoint=tmp_path / "cb.npz.partial", brick_size=5, stop_after_bricks=1, **opts)
+        bake(cornell, grid,
+             BakeSettings(**opts),
+             runtime=BakeRuntime(checkpoint=tmp_path / "cb.npz.partial", brick_size=5, stop_after_bricks=1))
     args = ["bake", "cornell_box", "--resolution", "3", "2", "2", "--rays", "128", "--bounces", "2", "--order", "1",
             "--seed", "4", "--no-progress", "-o", str(out), "--resume"]
     assert main(args) == 0
     placed, summary = capsys.readouterr().out.strip().splitlines()
     assert placed == "grid: uniform: 12 probes (3 x 2 x 2) " + placed.split(") ", 1)[1]
     assert summary.startswith(f"wrote {out}: 12 probes") and " M rays/s, " in summary
-    assert_identical(ProbeVolume.load(out), bake(cornell, grid, **opts))
+    assert_identical(ProbeVolume.load(out), bake(cornell, grid, BakeSettings(**opts)))
 
 
 def test_bitwise_identical_with_environment_and_sun():
     scene = scenes.load("courtyard")
     grid = ProbeGrid(origin=(-4.0, 1.0, -4.0), spacing=(8.0, 1.0, 8.0), resolution=(2, 1, 2))
     opts = dict(rays_per_probe=128, rays_per_pass=64, bounces=2, order=2, seed=2)
-    a = bake(scene, grid, threads=1, **opts)
-    b = bake(scene, grid, threads=2, brick_size=3, **opts)
+    a = bake(scene, grid, BakeSettings(**opts), runtime=BakeRuntime(threads=1))
+    b = bake(scene, grid, BakeSettings(**opts), runtime=BakeRuntime(threads=2, brick_size=3))
     assert_identical(a, b)
 
 
@@ -492,10 +516,11 @@ def test_bitwise_identical_with_environment_and_sun():
 @pytest.mark.slow
 def test_cornell_box_order4_many_probes_matches_reference(cornell):
     grid = ProbeGrid.fit(cornell, resolution=(4, 4, 4))
-    vol = bake(cornell, grid, rays_per_probe=8192, rays_per_pass=64, bounces=6, order=4, seed=31)
+    vol = bake(cornell, grid, BakeSettings(rays_per_probe=8192, rays_per_pass=64, bounces=6, order=4, seed=31))
     valid = np.nonzero(vol.state == ProbeState.VALID)[0]
     pick = valid[np.linspace(0, valid.size - 1, 12).round().astype(int)]
-    ref = reference.probe_sh(cornell, vol.positions()[pick], order=4, spp=32768, seed=8, max_depth=7)
+    ref = reference.probe_sh(cornell, vol.positions()[pick], order=4, spp=32768, seed=8,
+                             paths=reference.PathOptions(max_depth=7))
     z = (vol.coefficients[pick] - ref.mean) / np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + ref.stderr**2)
     assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
     assert 0.5 < np.mean(z**2) < 1.6
@@ -505,10 +530,11 @@ def test_cornell_box_order4_many_probes_matches_reference(cornell):
 def test_box_field_probes_match_reference():
     scene = scenes.load("box_field")
     grid = ProbeGrid(origin=(-10.0, 1.5, -10.0), spacing=(10.0, 3.0, 10.0), resolution=(3, 1, 3))
-    vol = bake(scene, grid, rays_per_probe=2048, rays_per_pass=32, bounces=3, order=2, seed=4)
+    vol = bake(scene, grid, BakeSettings(rays_per_probe=2048, rays_per_pass=32, bounces=3, order=2, seed=4))
     pick = np.nonzero(vol.state == ProbeState.VALID)[0][:4]
     assert pick.size >= 3
-    ref = reference.probe_sh(scene, vol.positions()[pick], order=2, spp=8192, seed=3, max_depth=4)
+    ref = reference.probe_sh(scene, vol.positions()[pick], order=2, spp=8192, seed=3,
+                             paths=reference.PathOptions(max_depth=4))
     z = (vol.coefficients[pick] - ref.mean) / np.sqrt(vol.standard_error[pick].astype(np.float64) ** 2 + ref.stderr**2)
     assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
 
@@ -517,7 +543,7 @@ def test_box_field_probes_match_reference():
 def test_quarter_million_probe_sky_bake():
     env = skies.procedural_sky(height=32, width=64)
     grid = ProbeGrid(origin=(0, 0, 0), spacing=0.1, resolution=(64, 64, 64))
-    vol = bake(env, grid, rays_per_probe=64, rays_per_pass=32, order=1, seed=1)
+    vol = bake(env, grid, BakeSettings(rays_per_probe=64, rays_per_pass=32, order=1, seed=1))
     assert vol.probe_count == 262144 and np.isfinite(vol.coefficients).all()
     expected = _projection_as_sampled(env, 1, np.eye(3), 8)
     pick = np.random.default_rng(0).choice(vol.probe_count, 200, replace=False)
@@ -533,7 +559,9 @@ def test_checkpoint_never_deletes_foreign_files(cornell, tmp_path):
     precious = tmp_path / "notes.txt"
     precious.write_text("keep me")
     with pytest.raises(InvalidArgumentError) as e:
-        bake(cornell, grid, rays_per_probe=64, rays_per_pass=32, checkpoint=tmp_path)
+        bake(cornell, grid,
+             BakeSettings(rays_per_probe=64, rays_per_pass=32),
+             runtime=BakeRuntime(checkpoint=tmp_path))
     assert e.value.argument == "checkpoint"
     assert precious.read_text() == "keep me"
 
@@ -597,8 +625,8 @@ def test_rotated_scene_and_volume_give_the_rotated_irradiance(cornell):
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3), margin=-0.1, layout="centres")
     turned_grid = ProbeGrid(origin=R @ grid.origin, spacing=grid.spacing, resolution=grid.resolution, rotation=R)
     options = dict(rays_per_probe=2048, rays_per_pass=64, bounces=3, order=2, seed=11)
-    vol = bake(cornell, grid, **options)
-    vol_turned = bake(turned_scene, turned_grid, **options)
+    vol = bake(cornell, grid, BakeSettings(**options))
+    vol_turned = bake(turned_scene, turned_grid, BakeSettings(**options))
     np.testing.assert_array_equal(vol_turned.state, vol.state)
     # coefficients: the turned volume stores them in its own frame, where they equal the original's
     se = vol.standard_error.astype(np.float64) + vol_turned.standard_error
@@ -611,9 +639,9 @@ def test_rotated_scene_and_volume_give_the_rotated_irradiance(cornell):
     points = lo + (hi - lo) * rng.uniform(0.02, 0.98, size=(n, 3))
     normals = rng.normal(size=(n, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    e = query.irradiance(vol, points, normals, validity=False, backface=False, visibility=False)
-    e_turned = query.irradiance(vol_turned, points @ R.T, normals @ R.T, validity=False, backface=False,
-                                visibility=False)
+    trilinear = shprobe.BlendOptions(validity=False, backface=False, visibility=False)
+    e = query.irradiance(vol, points, normals, blend=trilinear)
+    e_turned = query.irradiance(vol_turned, points @ R.T, normals @ R.T, blend=trilinear)
     idx, w = _trilinear_weights(grid, points)
     band = np.floor(np.sqrt(np.arange(9))).astype(int)  # l of flat index k = l(l+1)+m
     lobe = np.abs(sh.cosine_lobe_factors(2)[band][None, :] * sh.eval_basis_f64(normals, 2))  # [N, 9]: |A_l Y_lm(n)|
@@ -624,7 +652,7 @@ def test_rotated_scene_and_volume_give_the_rotated_irradiance(cornell):
     z_e = (e_turned - e) / sd
     assert np.all(np.abs(z_e) < z_limit(z_e.size)), f"max |z| = {np.abs(z_e).max():.2f} of {z_e.size}"
     # and the check has teeth: the unturned normals in the turned volume disagree
-    wrong = query.irradiance(vol_turned, points @ R.T, normals, validity=False, backface=False, visibility=False)
+    wrong = query.irradiance(vol_turned, points @ R.T, normals, blend=trilinear)
     assert np.abs((wrong - e) / sd).max() > 10
 
 
@@ -633,7 +661,7 @@ def test_a_scene_without_light_is_refused_or_warned(tmp_path, capsys):
     the API bakes the all-zero volume with a DarkSceneWarning."""
     from shprobe.bake import DarkSceneWarning
     from shprobe.cli import main
-    from shprobe.loaders import load_scene
+    from shprobe.scene import load_scene
 
     mesh = tmp_path / "dark.obj"
     mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n")
@@ -646,7 +674,7 @@ def test_a_scene_without_light_is_refused_or_warned(tmp_path, capsys):
     assert not np.any(ProbeVolume.load(out).coefficients)
     scene = load_scene(mesh)
     with pytest.warns(DarkSceneWarning, match="has no light"):
-        bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2)), rays_per_probe=16)
+        bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2)), BakeSettings(rays_per_probe=16))
     # render refuses it too, from a volume and with the reference, unless --allow-dark
     for how in ([str(out), "--mode", "irradiance"], ["--reference", "--spp", "1"]):
         argv = ["render", str(mesh), *how, "--size", "8", "8", "-o", str(tmp_path / "i.exr")]
@@ -665,7 +693,9 @@ def test_resumed_cli_bake_reports_this_runs_rate(tmp_path, capsys):
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
     opts = dict(rays_per_probe=64, bounces=2, order=1, seed=1)
     with pytest.raises(BakeInterrupted):
-        bake(cornell, grid, checkpoint=tmp_path / "v.npz.partial", brick_size=9, stop_after_bricks=2, **opts)
+        bake(cornell, grid,
+             BakeSettings(**opts),
+             runtime=BakeRuntime(checkpoint=tmp_path / "v.npz.partial", brick_size=9, stop_after_bricks=2))
     args = ["bake", "cornell_box", "--resolution", "3", "3", "3", "--rays", "64", "--bounces", "2", "--order", "1",
             "--seed", "1", "--no-progress", "-o", str(out), "--resume"]
     assert main(args) == 0
@@ -673,3 +703,50 @@ def test_resumed_cli_bake_reports_this_runs_rate(tmp_path, capsys):
     meta = ProbeVolume.load(out).metadata
     assert 0 < meta["segments_traced_this_run"] < meta["segments_traced"]
     assert meta["resumed_probes"] == 18
+
+
+# -- options -------------------------------------------------------------------------------
+
+
+def test_former_keywords_warn_and_give_the_same_bits(cornell, tmp_path):
+    """The keyword options of earlier releases still work, warn, and bake the same volume."""
+    grid = ProbeGrid.fit(cornell, resolution=(3, 2, 2))
+    settings = BakeSettings(rays_per_probe=64, rays_per_pass=16, bounces=2, order=1, seed=4, visibility_map_size=4)
+    runtime = BakeRuntime(threads=2, brick_size=5, passes_per_launch=2)
+    new = bake(cornell, grid, settings, runtime=runtime)
+    named = dict(rays_per_probe=64, bounces=2, order=1, seed=4, target_error=None)
+    overrides = dict(rays_per_pass=16, visibility_map_size=4)
+    run = dict(threads=2, brick_size=5, passes_per_launch=2)
+    for old in (dict(settings=settings, **run), dict(runtime=runtime, **named, **overrides),
+                dict(**named, **overrides, **run),
+                dict(settings=BakeSettings(order=3), runtime=runtime, **named, **overrides)):
+        with pytest.warns(DeprecationWarning, match="BakeSettings"):
+            assert_identical(new, bake(cornell, grid, **old))
+    # checkpoint keywords too: an interrupted bake resumed through them
+    with pytest.warns(DeprecationWarning), pytest.raises(BakeInterrupted):
+        bake(cornell, grid, settings, checkpoint=tmp_path / "ck", brick_size=5, stop_after_bricks=1)
+    with pytest.warns(DeprecationWarning):
+        assert_identical(new, bake(cornell, grid, settings, checkpoint=tmp_path / "ck", resume=True, threads=2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        bake(cornell, grid, settings, runtime=runtime)  # the options objects alone do not warn
+
+
+@pytest.mark.parametrize("field, value", [
+    ("threads", 0), ("threads", 1.5), ("brick_size", 0), ("brick_size", True), ("stop_after_bricks", -1),
+    ("leaf_size", 0), ("passes_per_launch", 0), ("checkpoint", 3), ("resume", True), ("progress", "bar"),
+    ("bvh_constructor", "octree"), ("devices", ["cpu"]), ("device", 0),
+])
+def test_runtime_refuses_bad_values(field, value):
+    with pytest.raises(InvalidArgumentError) as e:
+        BakeRuntime(**{field: value})
+    assert e.value.argument == field
+
+
+def test_runtime_normalises_its_values(tmp_path):
+    r = BakeRuntime(checkpoint=str(tmp_path / "ck"), bvh_constructor="LBVH", threads=np.int64(2))
+    assert r.checkpoint == tmp_path / "ck" and r.bvh_constructor is BvhConstructor.LBVH and type(r.threads) is int
+    with pytest.raises(InvalidArgumentError) as e:
+        bake(scenes.load("cornell_box"), ProbeGrid.fit(scenes.load("cornell_box"), resolution=(1, 1, 1)),
+             runtime=BakeSettings())
+    assert e.value.argument == "runtime"

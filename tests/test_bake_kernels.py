@@ -153,7 +153,7 @@ def test_fibonacci_set_is_a_good_quadrature():
 
 
 def test_probe_ray_directions_are_rotated_fibonacci_sets():
-    from shprobe.kernels.scene import upload_scene
+    from shprobe.scene.device import upload_scene
     from shprobe.bake import sky_scene
     from shprobe.scenes.skies import constant_sky
 
@@ -196,14 +196,15 @@ def test_stored_hit_distances_are_the_projected_embree_distances():
     (clamped to ``visibility_max_distance``) and its square along the bake's own ray directions,
     averaged over passes: recomputed here with embreex hits and float64 numpy."""
     from shprobe import ProbeGrid, scenes
-    from shprobe.bake import bake
+    from shprobe.bake import BakeSettings, bake
     from shprobe.reference import prepare
     from shprobe.volume import ProbeState
 
     scene = scenes.load("cornell_box")
     grid = ProbeGrid.fit(scene, resolution=(3, 3, 3))
     seed, rays, passes = 5, 64, 4
-    vol = bake(scene, grid, rays_per_probe=rays * passes, rays_per_pass=rays, bounces=0, order=1, seed=seed)
+    vol = bake(scene, grid,
+               BakeSettings(rays_per_probe=rays * passes, rays_per_pass=rays, bounces=0, order=1, seed=seed))
     es = prepare(scene).embree
     picks = np.nonzero(vol.state == ProbeState.VALID)[0][:8]
     assert picks.size >= 6
@@ -374,15 +375,16 @@ def test_bake_samples_textures_as_the_reference_does(tmp_path):
     from _textured import checker_texels, write_obj_quad
 
     from shprobe import ProbeGrid, reference
-    from shprobe.bake import bake
-    from shprobe.loaders import load_scene
+    from shprobe.bake import BakeSettings, bake
+    from shprobe.scene import load_scene
 
     write_obj_quad(tmp_path, checker_texels([(230, 40, 20), (20, 90, 240)]), kd=(0.9, 0.9, 0.9))
     (tmp_path / "s.toml").write_text('[[mesh]]\npath = "quad.obj"\n[environment]\ncolor = [1.0, 1.5, 0.5]\n')
     scene = load_scene(tmp_path / "s.toml")
     grid = ProbeGrid(origin=(-0.5, 0.15, -0.5), spacing=(1.0, 1.0, 1.0), resolution=(2, 1, 2))  # one per checker
-    vol = bake(scene, grid, rays_per_probe=4096, rays_per_pass=32, bounces=2, order=1, seed=9)
-    ref = reference.probe_sh(scene, vol.positions(), order=1, spp=8192, seed=4, max_depth=3)
+    vol = bake(scene, grid, BakeSettings(rays_per_probe=4096, rays_per_pass=32, bounces=2, order=1, seed=9))
+    ref = reference.probe_sh(scene, vol.positions(), order=1, spp=8192, seed=4,
+                             paths=reference.PathOptions(max_depth=3))
     combined = np.sqrt(vol.standard_error.astype(np.float64) ** 2 + ref.stderr**2)
     z = (vol.coefficients - ref.mean) / combined
     assert np.all(np.abs(z) < z_limit(z.size)), f"max |z| = {np.abs(z).max():.2f} of {z.size}"
@@ -390,5 +392,26 @@ def test_bake_samples_textures_as_the_reference_does(tmp_path):
     (mat,) = scene.materials
     flat = dataclasses.replace(scene, materials=[dataclasses.replace(mat, base_color=tuple(mat.mean_base_color),
                                                                     texture=None)], uvs=None)
-    mean_ref = reference.probe_sh(flat, vol.positions(), order=1, spp=8192, seed=4, max_depth=3)
+    mean_ref = reference.probe_sh(flat, vol.positions(), order=1, spp=8192, seed=4,
+                                  paths=reference.PathOptions(max_depth=3))
     assert np.abs((vol.coefficients - mean_ref.mean) / combined).max() > 10
+
+
+def test_upload_moved_out_of_the_kernel_package():
+    """The host upload lives in shprobe.scene.device; its former names in shprobe.kernels.scene still work,
+    with a warning, and the kernel module itself imports no host module."""
+    import ast
+    import inspect
+
+    from shprobe.scene import device as device_scene
+    from shprobe.kernels import scene as kscene
+
+    with pytest.warns(DeprecationWarning, match="shprobe.scene.device"):
+        assert kscene.upload_scene is device_scene.upload_scene
+    with pytest.warns(DeprecationWarning):
+        assert kscene.WarpScene is device_scene.WarpScene
+    for node in ast.walk(ast.parse(inspect.getsource(kscene))):  # only Warp and sibling kernel modules
+        if isinstance(node, ast.Import):
+            assert [a.name for a in node.names] == ["warp"]
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 1 or node.module in ("__future__", "warp"), node.module

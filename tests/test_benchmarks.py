@@ -148,7 +148,7 @@ def test_traced_rays_agree_between_warp_and_embree():
     bt = suite.bench_trace
     scene = bt.load_scene("cornell_box")
     grid = bt.bake_grid("cornell_box", scene, quick=True)
-    es = bt._Embree(scene)
+    es = bt.EmbreeScene(scene)
     rays = bt.make_rays(scene, grid, 32, es)
     cpu = resolve_device("cpu")
     ws = scene.to_warp(cpu)

@@ -73,7 +73,7 @@ def volume_path(tmp_path):
 
 def test_render_without_camera_uses_the_default_view(tmp_path, capsys, volume_path):
     from shprobe.render import render
-    from shprobe.validate import default_camera
+    from shprobe.camera import default_camera
     from shprobe.volume import ProbeVolume
 
     out, png = tmp_path / "a.exr", tmp_path / "a.png"

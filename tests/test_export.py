@@ -14,7 +14,7 @@ import OpenEXR
 import pytest
 from scipy.spatial import ConvexHull
 
-from shprobe import cli, query
+from shprobe import BlendOptions, cli, query
 from shprobe import conventions as cv
 from shprobe import sh
 from shprobe.adaptive import AdaptiveGrid
@@ -57,7 +57,7 @@ def probe_irradiance(volume, probe: int, normals_world: np.ndarray) -> np.ndarra
 def blended_irradiance(volume, point, normals_world: np.ndarray) -> np.ndarray:
     """Reference ``[N, 3]`` at a point: the query's plain trilinear blend."""
     pts = np.repeat(np.asarray(point, np.float64)[None], normals_world.shape[0], axis=0)
-    return query.irradiance_f64(volume, pts, normals_world, validity=False, backface=False, visibility=False)
+    return query.irradiance_f64(volume, pts, normals_world, blend=BlendOptions.trilinear())
 
 
 def read_json(path):

@@ -20,6 +20,7 @@ from shprobe.fit import (PRIOR_LADDER, FitOptions, FitSamples, FitWarning, _Devi
 from shprobe.volume import ProbeState, ProbeVolume
 
 fit_module = importlib.import_module("shprobe.fit")  # shprobe.fit is also the function
+kfit = importlib.import_module("shprobe.kernels.fit")
 
 
 # --------------------------------------------------------------------------- synthetic problems
@@ -229,12 +230,12 @@ def test_only_valid_probes_change_and_invalid_ones_are_refilled():
 #: One kernel of each module the fit launches (module-level kernels share a module; factories are one each),
 #: with the bake's accumulation at the fit's default target order.
 CUDA_MODULES = {
-    "row weights, dots, axpy": lambda: fit_module.kfit.row_weights_kernel,
-    "forward": lambda: fit_module.kfit.forward_kernel(2),
-    "adjoint": lambda: fit_module.kfit.adjoint_kernel(2),
-    "regularise": lambda: fit_module.kfit.regularise_kernel(2),
-    "block Jacobi": lambda: fit_module.kfit.block_jacobi_kernel(2),
-    "normal blocks": lambda: fit_module.kfit.normal_blocks_kernel(2),
+    "row weights, dots, axpy": lambda: kfit.row_weights_kernel,
+    "forward": lambda: kfit.forward_kernel(2),
+    "adjoint": lambda: kfit.adjoint_kernel(2),
+    "regularise": lambda: kfit.regularise_kernel(2),
+    "block Jacobi": lambda: kfit.block_jacobi_kernel(2),
+    "normal blocks": lambda: kfit.normal_blocks_kernel(2),
     "bake accumulate at the target order": lambda: importlib.import_module("shprobe.kernels.bake").accumulate_kernel(
         fit_module.FitOptions().target_order),
 }
@@ -263,11 +264,11 @@ def cornell():
 
 @pytest.fixture(scope="module")
 def small_volume(cornell):
-    from shprobe.bake import bake
+    from shprobe.bake import BakeSettings, bake
     from shprobe.grid import ProbeGrid
 
     grid = ProbeGrid.fit(cornell, resolution=(3, 3, 3))
-    return bake(cornell, grid, rays_per_probe=64, bounces=2, seed=0)
+    return bake(cornell, grid, BakeSettings(rays_per_probe=64, bounces=2, seed=0))
 
 
 SMALL = dict(samples_per_probe=3, rays_per_sample=32)
@@ -315,7 +316,7 @@ def test_a_declined_fit_returns_the_bake_and_warns(cornell, small_volume, monkey
     """Nothing can pass a confidence above 1: the fit is declined, says why, and returns the baked bits."""
     from shprobe.fit import fit
 
-    monkeypatch.setattr(fit_module, "HOLDOUT_CONFIDENCE", 1.01)
+    monkeypatch.setattr(importlib.import_module("shprobe.fit.holdout"), "HOLDOUT_CONFIDENCE", 1.01)
     with pytest.warns(FitWarning, match="fit declined"):
         declined = fit(cornell, small_volume, options=FitOptions(**SMALL))
     assert declined.coefficients.tobytes() == small_volume.coefficients.tobytes()
@@ -374,15 +375,16 @@ def test_fit_reduces_the_error_at_independent_reference_points(cornell):
     bake's, at points drawn apart from the fit's samples, by more than the reference's noise can explain
     (the least-squares fit itself, without the hold-out, which on these few samples may decline)."""
     from shprobe import reference
-    from shprobe.bake import bake
+    from shprobe.bake import BakeSettings, bake
     from shprobe.fit import fit
     from shprobe.query import irradiance
-    from shprobe.validate import default_grid, luminance_stderr, sample_points
+    from shprobe.validation import default_grid, luminance_stderr, query_points
 
-    volume = bake(cornell, default_grid(cornell, spacing_fraction=1.0 / 6.0), rays_per_probe=256, bounces=8, seed=1)
+    volume = bake(cornell, default_grid(cornell, spacing_fraction=1.0 / 6.0),
+                  BakeSettings(rays_per_probe=256, bounces=8, seed=1))
     fitted = fit(cornell, volume, options=FitOptions(samples_per_probe=8, rays_per_sample=128, seed=2,
                                                      holdout_fraction=0.0))
-    query = sample_points(cornell, 300, seed=99, free_fraction=0.0, volume=volume)
+    query = query_points(cornell, 300, seed=99, free_fraction=0.0, volume=volume)
     ref = reference.irradiance(cornell, query.points, query.normals, spp=256, seed=7, progress=False)
     lum_ref = cv.luminance(ref.mean)
     den = np.maximum(lum_ref, 0.05 * lum_ref.mean())
@@ -454,8 +456,7 @@ def test_cli_bake_fit(tmp_path, capsys):
 
 
 def test_validate_fit_reports_both_volumes_at_the_same_points(tmp_path):
-    from shprobe.report import write_report
-    from shprobe.validate import ValidateSettings, validate
+    from shprobe.validation import ValidateSettings, validate, write_report
 
     s = ValidateSettings.quick(points=120, fit=True, glossy=False, convergence=False, encodings=False, images=False,
                                attribution=False)

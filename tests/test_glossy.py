@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from shprobe import sh
+from shprobe import BlendOptions, sh
 from shprobe.glossy import (TRANSFER_SIZE, GlossyModel, _ggx_f64, dfg_table, dfg_table_f64, furnace_glossy_f64,
                             transfer_rows_f64, transfer_table)
 from shprobe.grid import ProbeGrid
@@ -180,7 +180,7 @@ def test_sh_transfer_equals_the_shading_integral(device, rng):
     rough = np.array([0.5, 0.6, 0.75, 0.95])
     f0 = np.array([0.9, 0.6, 0.3])
     got = shade(vol, points, normals, view, f0, rough, 1.0, mode="glossy", glossy_model="sh_transfer", device=device,
-                validity=False, backface=False, visibility=False)
+                blend=BlendOptions.trilinear())
     for k in range(4):
         rows = _lobe_world_f64(normals[k], view[k], rough[k], order)  # [2, K]
         want = f0 * (rows[0] @ lighting) + rows[1] @ lighting

@@ -125,9 +125,9 @@ def test_manifest_example_loads_as_documented(guide_run):
 
 def test_guide_names_every_manifest_key():
     """Each key the manifest loader reads appears, as `key`, in the guide's manifest section."""
-    from shprobe import loaders
+    from shprobe.scene import manifest as reader  # the manifest reader
 
-    source = inspect.getsource(loaders)
+    source = inspect.getsource(reader)
     source = source[source.index("class _Keys"):]  # the manifest reader: the calls that read a key
     keys = set(re.findall(r'\.(?:number|vector|string|boolean|raw|table_of|has)\(\s*"(\w+)"', source))
     assert {"unit_scale", "matrix", "angular_diameter", "procedural", "base_color"} <= keys  # the scan works

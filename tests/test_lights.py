@@ -279,3 +279,61 @@ def test_absent_lights_are_zero(device):
     out = wp.zeros(3, dtype=float, device=resolve_device(device))
     wp.launch(_absent_kernel, dim=1, inputs=[ws.data], outputs=[out], device=out.device)
     np.testing.assert_array_equal(out.numpy(), 0.0)
+
+
+UNIFORM_SPHERE_PDF = 1.0 / (4.0 * np.pi)
+COSINE_PDF_OVER_COS = 1.0 / np.pi
+
+
+@wp.kernel
+def _estimate_kernel(
+    scene: ks.SceneData,
+    u: wp.array(dtype=wp.vec2),
+    normal: wp.vec3,
+    f_scale: wp.vec3,
+    sampled: wp.array2d(dtype=wp.vec3),
+    pdfs: wp.array2d(dtype=float),
+    values: wp.array2d(dtype=wp.vec3),
+):
+    t = wp.tid()
+    p = wp.vec3(0.0, 0.0, 0.0)
+    e = ks.env_sample(scene, u[t][0], u[t][1])
+    sampled[t, 0] = e.direction
+    sampled[t, 1] = ks.env_radiance(scene, e.direction)
+    pdfs[t, 0] = e.pdf
+    pdfs[t, 1] = ks.env_pdf(scene, e.direction)
+    at_surface = ks.sample_distant_light(scene, ks.LIGHT_ENVIRONMENT, p, normal, True, f_scale, COSINE_PDF_OVER_COS,
+                                         u[t], False)
+    at_probe = ks.sample_distant_light(scene, ks.LIGHT_ENVIRONMENT, p, wp.vec3(0.0), False, wp.vec3(1.0),
+                                       UNIFORM_SPHERE_PDF, u[t], False)
+    values[t, 0] = at_surface.value
+    values[t, 1] = at_probe.value
+    values[t, 2] = ks.add_escaped_light(scene, wp.vec3(0.0), wp.vec3(1.0), e.direction, UNIFORM_SPHERE_PDF)
+
+
+def test_distant_light_estimates_weigh_by_the_power_heuristic(device):
+    """A light sample seen from a surface (cosine-sampling density) and from a probe (uniform density), and the
+    light an escaping ray finds, are ``f L cos w / pdf`` with the power heuristic's ``w``."""
+    scene = Scene(np.eye(3, dtype=np.float32), [[0, 1, 2]], [0], [Material()], environment=hot_sky(0.4))
+    ws = scene.to_warp(device)
+    dev = resolve_device(device)
+    n = 4096
+    u = np.random.default_rng(11).random((n, 2)).astype(np.float32)
+    normal, f_scale = np.array([0.0, 0.6, 0.8]), np.array([0.2, 0.5, 0.9])
+    outs = [wp.zeros((n, 2), dtype=wp.vec3, device=dev), wp.zeros((n, 2), dtype=float, device=dev),
+            wp.zeros((n, 3), dtype=wp.vec3, device=dev)]
+    wp.launch(_estimate_kernel, dim=n, inputs=[ws.data, wp.array(u, dtype=wp.vec2, device=dev), wp.vec3(*normal),
+                                               wp.vec3(*f_scale)], outputs=outs, device=dev)
+    sampled, pdfs, values = [o.numpy().astype(np.float64) for o in outs]
+    d, radiance, pdf, pdf_at = sampled[:, 0], sampled[:, 1], pdfs[:, 0], pdfs[:, 1]
+
+    def power(a, b):
+        return a * a / (a * a + b * b)
+
+    cos = d @ normal
+    lit = cos > 0.0
+    surface = np.where(lit[:, None], f_scale * radiance * (cos * power(pdf, cos / np.pi) / pdf)[:, None], 0.0)
+    np.testing.assert_allclose(values[:, 0], surface, rtol=2e-5, atol=1e-7)
+    np.testing.assert_allclose(values[:, 1], radiance * (power(pdf, UNIFORM_SPHERE_PDF) / pdf)[:, None], rtol=2e-5)
+    np.testing.assert_allclose(values[:, 2], radiance * power(UNIFORM_SPHERE_PDF, pdf_at)[:, None], rtol=2e-5)
+    assert lit.any() and (~lit).any() and np.all(values[~lit, 0] == 0.0)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import struct
 import warnings
 
 import numpy as np
@@ -15,8 +14,8 @@ from trimesh.visual.material import PBRMaterial
 import shprobe
 from shprobe.errors import InvalidArgumentError, SceneError, ShprobeError
 from shprobe.imageio import write_exr
-from shprobe.loaders import (MAX_COORDINATE, OFFSET_SPACINGS, RAY_OFFSET_FRACTION, SceneWarning, _pack_glb,
-                             _read_gltf_json, load_scene)
+from shprobe.scene import MAX_COORDINATE, OFFSET_SPACINGS, RAY_OFFSET_FRACTION, SceneWarning, load_scene
+from shprobe.scene.formats import _pack_glb, _read_gltf_json
 
 from _textured import (quad_point, srgb_to_linear, top_half_texels, write_gltf_quad, write_glb_quad_trimesh,
                        write_obj_quad)
@@ -316,7 +315,7 @@ def test_the_limits_follow_from_float32():
 
 @pytest.mark.parametrize("bad", [None, 3, 2.5, ["scene.glb"], b"scene.glb"])
 def test_non_path_arguments(bad):
-    for fn in (load_scene, shprobe.loaders.load_mesh, shprobe.loaders.load_manifest):
+    for fn in (load_scene, shprobe.scene.load_mesh, shprobe.scene.load_manifest):
         with pytest.raises(InvalidArgumentError, match="path"):
             fn(bad)
 
@@ -541,7 +540,7 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys):
 def test_procedural_sky_with_a_sun_section_has_one_sun(tmp_path):
     """A [sun] beside the procedural sky is the scene's sun: the sky's own disc is left out, not added to it."""
     from shprobe.envmap import procedural_sky
-    from shprobe.loaders import load_scene
+    from shprobe.scene import load_scene
 
     (tmp_path / "quad.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nf 1 3 2\nf 1 4 3\n")
     both = tmp_path / "both.toml"
@@ -565,9 +564,38 @@ def test_a_warning_names_at_most_three_materials(tmp_path):
         lines += [f"usemtl m{k}", "f 1 2 3"]
     (tmp_path / "a.mtl").write_text("\n".join(mtl) + "\n")
     (tmp_path / "a.obj").write_text("mtllib a.mtl\n" + "\n".join(lines) + "\n")
-    from shprobe.loaders import SceneWarning, load_scene
+    from shprobe.scene import SceneWarning, load_scene
 
     with pytest.warns(SceneWarning) as record:
         load_scene(tmp_path / "a.obj")
     text = [str(w.message) for w in record if "Ks/Ns" in str(w.message)]
     assert len(text) == 1 and "6 materials ('" in text[0] and "' and 3 more)" in text[0]
+
+
+def test_loader_names_are_the_scene_package_modules_own():
+    from shprobe import scene
+    from shprobe.scene import formats, loaders, manifest, parts
+
+    assert scene.load_scene is loaders.load_scene
+    assert scene.load_manifest is manifest.load_manifest and scene.Z_UP_TO_Y_UP is manifest.Z_UP_TO_Y_UP
+    assert scene.load_mesh is formats.load_mesh and scene.MESH_EXTENSIONS == formats.MESH_EXTENSIONS
+    assert scene.scene_from_parts is parts.scene_from_parts and scene.MeshPart is parts.MeshPart
+    assert scene.SceneWarning is parts.SceneWarning
+    assert all(hasattr(scene, name) for name in scene.__all__)
+
+
+def test_old_loaders_module_is_a_deprecated_alias():
+    import importlib
+    import warnings
+
+    from shprobe import loaders as old, scene
+
+    assert "load_scene" in old.__all__ and "Z_UP_TO_Y_UP" in old.__all__
+    for name in [*old.__all__, "Scene", "Material"]:
+        with pytest.warns(DeprecationWarning, match=f"shprobe.loaders.{name} is deprecated"):
+            assert getattr(old, name) is getattr(scene, name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        importlib.reload(old)  # (re)importing it warns nothing; using a name does
+    with pytest.raises(AttributeError):
+        old.no_such_name

@@ -10,7 +10,7 @@ import warp as wp
 
 from shprobe import ProbeGrid, conventions as cv, scenes
 from shprobe._arrays import resolve_device
-from shprobe.bake import VISIBILITY_LOBE_CUTOFF, bake
+from shprobe.bake import VISIBILITY_LOBE_CUTOFF, BakeSettings, bake
 from shprobe.kernels import bake as kb
 from shprobe.kernels import octahedral as ko
 
@@ -177,8 +177,8 @@ def test_baked_maps_match_the_box_distances(rng):
     scene = scenes.load("furnace", albedo=0.5, emission=1.0, size=tuple(2 * half))
     grid = ProbeGrid.fit(scene, resolution=(2, 2, 2), margin=-0.3)
     size, sharpness, ray_count = 8, 30.0, 8192
-    vol = bake(scene, grid, rays_per_probe=ray_count, rays_per_pass=512, bounces=0, order=0,
-               visibility_map_size=size, visibility_sharpness=sharpness)
+    vol = bake(scene, grid, BakeSettings(rays_per_probe=ray_count, rays_per_pass=512, bounces=0, order=0,
+                                         visibility_map_size=size, visibility_sharpness=sharpness))
     assert vol.visibility_map.shape == (8, size + 2, size + 2, 2)
     quad = _unit(np.random.default_rng(5).normal(size=(400000, 3)))  # quadrature directions
     centres = cv.octahedral_texel_directions(size).reshape(-1, 3)

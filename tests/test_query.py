@@ -8,13 +8,14 @@ import warp as wp
 
 from shprobe import conventions as cv
 from shprobe import query, sh
+from shprobe.blend import BlendOptions
 from shprobe.envmap import ProceduralSky
 from shprobe.errors import InvalidArgumentError, ShprobeError, VolumeFormatError
 from shprobe.grid import ProbeGrid
 
 from _query_volumes import probe_irradiance_f64, random_volume, synthetic_volume
 
-PLAIN = dict(validity=False, backface=False, visibility=False)
+PLAIN = BlendOptions(validity=False, backface=False, visibility=False)
 
 
 def _unit(v):
@@ -26,12 +27,12 @@ def test_probe_centres_return_the_probe(device, rng):
     pos = vol.grid.positions()
     normals = _unit(rng.normal(size=(pos.shape[0], 3)))
     expected = probe_irradiance_f64(vol.coefficients, vol.grid.directions_to_local(normals))
-    for options in (PLAIN, dict(validity=True, backface=False, visibility=False)):
-        got = query.irradiance(vol, pos, normals, device=device, **options)
+    for options in (PLAIN, BlendOptions(validity=True, backface=False, visibility=False)):
+        got = query.irradiance(vol, pos, normals, device=device, blend=options)
         np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5 * np.abs(expected).max())
     # with the back-face weight on, the other seven probes keep only the trilinear floor
     # (1e-4 each, times their back-face weight), so the probe's own value dominates
-    got = query.irradiance(vol, pos, normals, device=device, visibility=False)
+    got = query.irradiance(vol, pos, normals, device=device, blend=BlendOptions(visibility=False))
     np.testing.assert_allclose(got, expected, rtol=0, atol=2e-3 * np.abs(expected).max())
 
 
@@ -47,7 +48,7 @@ def test_linear_field_is_reproduced_exactly(device, rng):
     points = grid.origin + (g * grid.spacing) @ grid.rotation.T
     normals = _unit(rng.normal(size=(2000, 3)))
     expected = probe_irradiance_f64(coeffs_at(points), grid.directions_to_local(normals))
-    got = query.irradiance(vol, points, normals, device=device, **PLAIN)
+    got = query.irradiance(vol, points, normals, device=device, blend=PLAIN)
     np.testing.assert_allclose(got, expected, rtol=0, atol=2e-5 * np.abs(expected).max())
 
 
@@ -59,39 +60,37 @@ def test_points_outside_clamp_to_the_border(device, rng):
     inside = np.clip(g, 0, res - 1)
     to_world = lambda gg: grid.origin + (gg * grid.spacing) @ grid.rotation.T  # noqa: E731
     normals = _unit(rng.normal(size=(3000, 3)))
-    outside = query.irradiance(vol, to_world(g), normals, device=device, **PLAIN)
-    clamped = query.irradiance(vol, to_world(inside), normals, device=device, **PLAIN)
+    outside = query.irradiance(vol, to_world(g), normals, device=device, blend=PLAIN)
+    clamped = query.irradiance(vol, to_world(inside), normals, device=device, blend=PLAIN)
     np.testing.assert_allclose(outside, clamped, rtol=0, atol=1e-5 * np.abs(clamped).max())
     assert (np.abs(g - inside) > 0.5).any()
 
 
 @pytest.mark.parametrize("options", [
-    dict(), PLAIN, dict(visibility=False), dict(backface=False), dict(validity=False),
-    dict(normal_bias=0.07, view_bias=0.11),
+    BlendOptions(), PLAIN, BlendOptions(visibility=False), BlendOptions(backface=False), BlendOptions(validity=False),
+    BlendOptions(normal_bias=0.07, view_bias=0.11),
 ])
 @pytest.mark.parametrize("layout", ["tables", "probes"])  # the CPU's and CUDA's default kernels, on either device
 @pytest.mark.parametrize("maps", [True, False], ids=["octahedral", "sh-moments"])
-def test_kernel_matches_float64_reference(device, rng, options, layout, maps, monkeypatch):
-    monkeypatch.setattr(query, "LAYOUT", layout)
+def test_kernel_matches_float64_reference(device, rng, options, layout, maps):
     vol = random_volume(rng, rotation=sh.rotation_from_quaternion(rng.normal(size=4)), maps=maps)
     n = 4000
     points = vol.grid.positions()[rng.integers(0, vol.probe_count, n)] + rng.normal(size=(n, 3)) * 0.4
     normals = rng.normal(size=(n, 3)) * 3.0  # not unit: the query normalises
     view = rng.normal(size=(n, 3))
-    got = query.irradiance(vol, points, normals, view_dirs=view, device=device, **options)
-    ref = query.irradiance_f64(vol, points, normals, view_dirs=view, **options)
+    got = query.irradiance(vol, points, normals, view_dirs=view, device=device, blend=options, layout=layout)
+    ref = query.irradiance_f64(vol, points, normals, view_dirs=view, blend=options)
     assert got.shape == (n, 3) and got.dtype == np.float32
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-4 * np.abs(ref).max())
 
 
 @pytest.mark.parametrize("order", [0, 1, 3, 4])  # coefficient rows of 8, 16, 48 and 80 floats, partly read
 @pytest.mark.parametrize("layout", ["tables", "probes"])
-def test_other_orders_match_float64_reference(device, rng, order, layout, monkeypatch):
-    monkeypatch.setattr(query, "LAYOUT", layout)
+def test_other_orders_match_float64_reference(device, rng, order, layout):
     vol = random_volume(rng, order=order, rotation=sh.rotation_from_quaternion(rng.normal(size=4)), maps=True)
     points = vol.grid.positions()[rng.integers(0, vol.probe_count, 2000)] + rng.normal(size=(2000, 3)) * 0.4
     normals = rng.normal(size=(2000, 3))
-    got = query.irradiance(vol, points, normals, device=device)
+    got = query.irradiance(vol, points, normals, device=device, layout=layout)
     ref = query.irradiance_f64(vol, points, normals)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-4 * np.abs(ref).max())
 
@@ -119,9 +118,9 @@ def test_backface_weight_prefers_probes_in_front(rng):
     coeffs[1, 0] = 3.0
     vol = synthetic_volume(grid, coeffs)
     p = np.array([[0.5, 0.0, 0.0]])
-    plain = query.irradiance(vol, p, [[1.0, 0, 0]], **PLAIN)
-    front = query.irradiance(vol, p, [[1.0, 0, 0]], validity=False, visibility=False)
-    back = query.irradiance(vol, p, [[-1.0, 0, 0]], validity=False, visibility=False)
+    plain = query.irradiance(vol, p, [[1.0, 0, 0]], blend=PLAIN)
+    front = query.irradiance(vol, p, [[1.0, 0, 0]], blend=BlendOptions(validity=False, visibility=False))
+    back = query.irradiance(vol, p, [[-1.0, 0, 0]], blend=BlendOptions(validity=False, visibility=False))
     assert back[0, 0] < plain[0, 0] < front[0, 0]
     # the exact DDGI weights: wrap^2 + 0.2 = 1.2 in front, 0.2 behind (crushed to 0.2)
     np.testing.assert_allclose(front[0, 0] / np.pi / sh.eval_basis_f64([[1, 0, 0]], 0)[0, 0],
@@ -140,11 +139,11 @@ def test_visibility_weight_rejects_an_occluded_probe():
     vis[1, 0] = [0.1 / y0, 0.0101 / y0]  # a wall 10 cm away in every direction
     vol = synthetic_volume(grid, coeffs, visibility=vis)
     p, n = np.array([[0.5, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]])
-    open_only = query.irradiance(vol, p, n, validity=False, backface=False, visibility=True, normal_bias=0.0)
-    blind = query.irradiance(vol, p, n, **PLAIN)
+    open_only = query.irradiance(vol, p, n, blend=BlendOptions(validity=False, backface=False, normal_bias=0.0))
+    blind = query.irradiance(vol, p, n, blend=PLAIN)
     alone = np.pi * 0.28209479177387814 * 1.0  # the open probe's irradiance
     assert blind[0, 0] > 2.5 * alone and alone < open_only[0, 0] < 1.02 * alone
-    ref = query.irradiance_f64(vol, p, n, validity=False, backface=False, visibility=True, normal_bias=0.0)
+    ref = query.irradiance_f64(vol, p, n, blend=BlendOptions(validity=False, backface=False, normal_bias=0.0))
     np.testing.assert_allclose(open_only, ref, rtol=1e-5)
 
 
@@ -169,7 +168,7 @@ def test_octahedral_visibility_resolves_a_wall_the_sh_moments_blur():
     sh_only = synthetic_volume(grid, coeffs, visibility=vis.astype(np.float32))
     behind = np.array([[0.5, 0.0, 0.0]])  # 0.5 m from probe 1 towards -x: behind its wall
     n = np.array([[0.0, 1.0, 0.0]])
-    options = dict(validity=False, backface=False, visibility=True, normal_bias=0.0)
+    options = dict(blend=BlendOptions(validity=False, backface=False, visibility=True, normal_bias=0.0))
     alone = np.pi * 0.28209479177387814 * 1.0  # probe 0 alone
     e_map = query.irradiance(with_map, behind, n, **options)[0, 0]
     e_sh = query.irradiance(sh_only, behind, n, **options)[0, 0]
@@ -202,7 +201,7 @@ def test_rotated_volume_matches_unrotated(device, rng):
     lattice = rotated.grid.positions()
     n_world = np.repeat(normals[:1] @ R.T, rotated.probe_count, axis=0)
     at_probes = query.irradiance(synthetic_volume(turned, base.coefficients), lattice, n_world, device=device,
-                                 **PLAIN)
+                                 blend=PLAIN)
     expected = probe_irradiance_f64(world, n_world)
     np.testing.assert_allclose(at_probes, expected, rtol=0, atol=1e-4 * np.abs(expected).max())
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from shprobe import cli, query
+from shprobe.blend import BlendOptions
 
 from _query_volumes import random_volume
 
@@ -31,8 +32,8 @@ def test_query_command_writes_the_irradiance(tmp_path, rng, capsys):
     rc = cli.main(["query", str(vpath), "--points", str(tmp_path / "p.npy"), "--normals", str(tmp_path / "n.npy"),
                    "-o", str(out), "--no-visibility", "--no-backface", "--no-validity"])
     assert rc == 0
-    np.testing.assert_array_equal(np.load(out), query.irradiance(vol, points, normals, visibility=False,
-                                                                 backface=False, validity=False))
+    np.testing.assert_array_equal(np.load(out), query.irradiance(
+        vol, points, normals, blend=BlendOptions(validity=False, backface=False, visibility=False)))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e.npy", "n.npy", "p.npy", "vol.npz"]
 
 

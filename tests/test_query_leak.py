@@ -8,6 +8,7 @@ import pytest
 import shprobe
 from shprobe import conventions as cv
 from shprobe import query, reference, scenes
+from shprobe.blend import BlendOptions
 from shprobe.grid import ProbeGrid
 
 
@@ -16,7 +17,7 @@ def two_rooms():
     scene = scenes.load("two_rooms")
     grid = ProbeGrid.fit(scene, spacing=0.6)  # coarse: the wall falls inside a cell, probes on both sides
     # room B is lit only through the doorway, by light that has bounced several times
-    volume = shprobe.bake(scene, grid, rays_per_probe=1024, bounces=16, seed=1)
+    volume = shprobe.bake(scene, grid, shprobe.BakeSettings(rays_per_probe=1024, bounces=16, seed=1))
     return scene, volume
 
 
@@ -38,7 +39,7 @@ def test_visibility_weight_reduces_the_leak(two_rooms, kind):
     rng = np.random.default_rng(7)
     points, normals, view = _dark_room_points(kind, rng)
     with_vis = cv.luminance(query.irradiance(volume, points, normals, view_dirs=view))
-    without = cv.luminance(query.irradiance(volume, points, normals, view_dirs=view, visibility=False))
+    without = cv.luminance(query.irradiance(volume, points, normals, view_dirs=view, blend=BlendOptions(visibility=False)))
     ref = reference.irradiance(scene, points, normals, spp=512, seed=0)
     ref_mean = float(cv.luminance(ref.mean).mean())
     ref_se = float(np.sqrt((cv.luminance(ref.stderr) ** 2).sum()) / len(points))

@@ -8,13 +8,14 @@ import pytest
 import warp as wp
 
 from shprobe import query, sh
+from shprobe.blend import BlendOptions
 from shprobe.errors import InvalidArgumentError
 from shprobe.kernels import interpolate as kint
 
 from _cuda_build import build_ptx
 from _query_volumes import random_volume
 
-PLAIN = dict(validity=False, backface=False, visibility=False)
+PLAIN = BlendOptions(validity=False, backface=False, visibility=False)
 
 
 def _inputs(rng, vol, n=3000):
@@ -27,9 +28,9 @@ def test_degenerate_and_uneven_lattices_match_float64(rng, resolution):
     """One probe along an axis: one cell there, its two corners the same probe."""
     vol = random_volume(rng, resolution=resolution, rotation=sh.rotation_from_quaternion(rng.normal(size=4)))
     points, normals, view = _inputs(rng, vol)
-    for options in (dict(), PLAIN, dict(backface=False, visibility=False)):
-        got = query.irradiance(vol, points, normals, view_dirs=view, **options)
-        ref = query.irradiance_f64(vol, points, normals, view_dirs=view, **options)
+    for options in (BlendOptions(), PLAIN, BlendOptions(backface=False, visibility=False)):
+        got = query.irradiance(vol, points, normals, view_dirs=view, blend=options)
+        ref = query.irradiance_f64(vol, points, normals, view_dirs=view, blend=options)
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-4 * np.abs(ref).max())
 
 

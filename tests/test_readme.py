@@ -1,16 +1,27 @@
 """README.md's examples run as pasted: every ```python block, and every ```bash block but the
-first (the install commands, which CI runs itself)."""
+first (the install commands, which CI runs itself). The ```sh blocks are for a machine with a
+GPU: here their commands are only checked to name real markers, modules and options."""
 
 from __future__ import annotations
 
+import argparse
+import importlib
 import os
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from shprobe.commands import bench as bench_cmd
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
@@ -64,3 +75,23 @@ def test_bash_blocks_after_the_install_commands_run(tmp_path):
         proc = subprocess.run(["bash", "-euo", "pipefail", "-c", block], capture_output=True, text=True,
                               env=shell_env(), cwd=tmp_path, timeout=600)
         assert proc.returncode == 0, proc.stderr
+
+
+def test_gpu_commands_name_real_markers_modules_and_options():
+    (block,) = fenced_blocks(TEXT, "sh")
+    markers = tomllib.loads((README.parent / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["markers"]
+    assert any(m.startswith("cuda:") for m in markers)
+    suite = bench_cmd._suite()
+    for line in block.splitlines():
+        words = shlex.split(line, comments=True)
+        if words[:3] == ["python3", "-m", "pytest"]:
+            assert words[3] == "-m" and "cuda" in words[4]
+        elif words[:2] == ["python3", "-m"] and words[2].startswith("benchmarks"):
+            module = importlib.import_module(words[2].replace("benchmarks", suite.__package__, 1))
+            if words[2] == "benchmarks":
+                parser = argparse.ArgumentParser()
+                suite.add_arguments(parser)
+                args = parser.parse_args(words[3:])
+                assert args.device == "cuda" and args.json
+            else:
+                assert hasattr(module, "main")

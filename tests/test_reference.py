@@ -119,7 +119,7 @@ def test_no_geometry_constant_sky(rng):
     points = rng.normal(size=(10, 3))
     normals = unit_rows(rng, 10)
     for strategy in ("mis", "light", "bsdf"):
-        est = reference.irradiance(scene, points, normals, spp=128, seed=1, strategy=strategy)
+        est = reference.irradiance(scene, points, normals, spp=128, seed=1, paths=reference.PathOptions(strategy=strategy))
         if strategy == "bsdf":  # every cosine-weighted sample gives exactly pi L
             np.testing.assert_allclose(est.mean, np.pi * np.broadcast_to(sky, (10, 3)), rtol=1e-12)
             np.testing.assert_allclose(est.stderr, 0.0, atol=1e-12)
@@ -202,7 +202,7 @@ def test_strategies_agree():
     points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.6], [0.99, 0.6, 0.0], [0.0, 0.8, 0.0]])
     normals = np.array([[0, 1, 0], [0, 1, 0], [-1, 0, 0], [0.3, -1.0, 0.2]], dtype=np.float64)
     # independent seeds: assert_same's combined error assumes independent estimates
-    est = {s: reference.irradiance(scene, points, normals, spp=8192, seed=11 + i, strategy=s, max_depth=3)
+    est = {s: reference.irradiance(scene, points, normals, spp=8192, seed=11 + i, paths=reference.PathOptions(strategy=s, max_depth=3))
            for i, s in enumerate(("mis", "light", "bsdf"))}
     assert_same(est["mis"], est["light"])
     assert_same(est["mis"], est["bsdf"])
@@ -216,8 +216,8 @@ def test_glossy_strategies_agree_and_constant_sky():
     points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.6]])
     normals = np.array([[0, 1, 0], [0, 1, 0]], dtype=np.float64)
     view = np.array([[0.3, 1.0, 0.1], [-0.8, 0.4, 0.0]])
-    kw = dict(roughness=0.5, f0=(0.9, 0.6, 0.3), spp=8192, max_depth=3)
-    est = {s: reference.glossy(scene, points, normals, view, strategy=s, seed=5 + i, **kw)
+    kw = dict(roughness=0.5, f0=(0.9, 0.6, 0.3), spp=8192)
+    est = {s: reference.glossy(scene, points, normals, view, paths=reference.PathOptions(strategy=s, max_depth=3), seed=5 + i, **kw)
            for i, s in enumerate(("mis", "light", "bsdf"))}
     assert_same(est["mis"], est["light"])
     assert_same(est["mis"], est["bsdf"])
@@ -308,9 +308,9 @@ def test_render_furnace_and_determinism():
     img = reference.render(scene, cam, spp=64, seed=1)
     assert img.mean.shape == img.stderr.shape == (4, 6, 3)
     assert_z(img, 2.0)
-    a = reference.render(scene, cam, spp=64, seed=1, threads=1, chunk_size=100)
-    b = reference.render(scene, cam, spp=64, seed=1, threads=2, chunk_size=100)
-    c = reference.render(scene, cam, spp=64, seed=1, threads=2, chunk_size=37)
+    a = reference.render(scene, cam, spp=64, seed=1, threads=1, paths=reference.PathOptions(chunk_size=100))
+    b = reference.render(scene, cam, spp=64, seed=1, threads=2, paths=reference.PathOptions(chunk_size=100))
+    c = reference.render(scene, cam, spp=64, seed=1, threads=2, paths=reference.PathOptions(chunk_size=37))
     np.testing.assert_array_equal(a.mean, b.mean)
     np.testing.assert_array_equal(a.stderr, b.stderr)
     np.testing.assert_allclose(a.mean, c.mean, rtol=1e-12)
@@ -327,8 +327,8 @@ def test_mixed_lights_are_deterministic_across_threads_and_chunks():
     x = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.6], [0.99, 0.6, 0.0]])
     n = np.array([[0, 1, 0], [0, 1, 0], [-1, 0, 0]], dtype=np.float64)
     runs = [(1, 1000), (2, 1000), (2, 333)]
-    irr = [reference.irradiance(scene, x, n, spp=600, seed=3, threads=t, chunk_size=c) for t, c in runs]
-    sh = [reference.probe_sh(scene, x + 0.3 * n, order=2, spp=300, seed=3, threads=t, chunk_size=c) for t, c in runs]
+    irr = [reference.irradiance(scene, x, n, spp=600, seed=3, threads=t, paths=reference.PathOptions(chunk_size=c)) for t, c in runs]
+    sh = [reference.probe_sh(scene, x + 0.3 * n, order=2, spp=300, seed=3, threads=t, paths=reference.PathOptions(chunk_size=c)) for t, c in runs]
     for est in (irr, sh):
         np.testing.assert_array_equal(est[0].mean, est[1].mean)
         np.testing.assert_array_equal(est[0].stderr, est[1].stderr)
@@ -365,7 +365,7 @@ def test_cornell_box_direct_plus_indirect():
     up = np.array([[0.0, 1.0, 0.0]])
     # The floor under the light: direct light only, then everything; the difference is indirect.
     floor = np.array([[centre[0], lo[1], centre[2]]])
-    direct = reference.irradiance(scene, floor, up, spp=4096, seed=1, max_depth=1)
+    direct = reference.irradiance(scene, floor, up, spp=4096, seed=1, paths=reference.PathOptions(max_depth=1))
     full = reference.irradiance(scene, floor, up, spp=4096, seed=2)
     indirect = full.mean - direct.mean
     assert np.all(indirect / np.sqrt(full.stderr**2 + direct.stderr**2) > 5.0)
@@ -378,7 +378,7 @@ def test_cornell_box_direct_plus_indirect():
     top = tops[heights[tops] == heights[tops].max()]
     x = p[top].reshape(-1, 3).mean(axis=0)
     exact = sum(polygon_irradiance(em.radiance[k], x, up[0], lights[k]) for k in range(len(em)))
-    direct_top = reference.irradiance(scene, x[None], up, spp=8192, seed=3, max_depth=1)
+    direct_top = reference.irradiance(scene, x[None], up, spp=8192, seed=3, paths=reference.PathOptions(max_depth=1))
     assert_z(direct_top, exact)
     assert np.all(direct_top.stderr < 0.01 * exact)
 
@@ -394,8 +394,8 @@ def test_cornell_box_direct_plus_indirect():
         (lambda s: reference.radiance(s, np.zeros((1, 2)), [[1, 0, 0]], spp=4), "origins"),
         (lambda s: reference.radiance(s, [[1e39, 0, 0]], [[1, 0, 0]], spp=4), "origins"),  # inf as a float32 ray
         (lambda s: reference.irradiance(s, np.zeros((1, 3)), [[0, 1, 0]], spp=4, threads="2"), "threads"),
-        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, strategy="nee"), "strategy"),
-        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, max_depth=0), "max_depth"),
+        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, paths=reference.PathOptions(strategy="nee")), "strategy"),
+        (lambda s: reference.radiance(s, np.zeros((1, 3)), [[1, 0, 0]], spp=4, paths=reference.PathOptions(max_depth=0)), "max_depth"),
         (lambda s: reference.glossy(s, np.zeros((1, 3)), [[0, 1, 0]], [[0, 1, 0]], roughness=0.0, f0=0.04 * np.ones(3), spp=4), "roughness"),
         (lambda s: reference.glossy(s, np.zeros((1, 3)), [[0, 1, 0]], [[0, 1, 0]], roughness=0.5, f0=(0.1, 0.2), spp=4), "f0"),
         (lambda s: reference.probe_sh(s, np.zeros((1, 3)), order=9, spp=4), "order"),
@@ -517,7 +517,7 @@ SKY = np.array([1.0, 2.0, 0.5])
 
 def _textured_quad_in_sky(tmp_path, fmt: str) -> tuple[Scene, bool]:
     """The checker quad under a constant sky, through a manifest; and whether the file's v runs down the image (glTF)."""
-    from shprobe.loaders import load_scene
+    from shprobe.scene import load_scene
 
     texels = checker_texels(CHECKER)
     if fmt == "obj":
@@ -583,3 +583,60 @@ def test_textured_quad_irradiance_matches_quadrature(tmp_path, fmt):
     assert_z(est, expected)
     # the mean colour would not do: the checkers' irradiance differs by many standard errors
     assert np.all(np.abs(expected[0] - expected[1]) > 10 * est.stderr.max(axis=0))
+
+
+# --------------------------------------------------------------------------------------
+# Options and the names kept from before the package
+
+
+def test_path_options_refuse_bad_values_with_one_error_type():
+    for field, value in [("max_depth", 0), ("rr_depth", 1.5), ("chunk_size", True), ("strategy", "nee")]:
+        with pytest.raises(InvalidArgumentError) as info:
+            reference.PathOptions(**{field: value})
+        assert info.value.argument == field
+    assert reference.PathOptions(strategy="LIGHT").strategy is reference.Strategy.LIGHT
+    scene, _ = light_quad_scene()
+    with pytest.raises(InvalidArgumentError, match="paths"):
+        reference.irradiance(scene, np.zeros((1, 3)), [[0, 1, 0]], spp=4, paths={"max_depth": 2})
+
+
+def test_deprecated_path_keywords_warn_and_give_the_same_bits():
+    scene, _ = light_quad_scene()
+    x, n = np.zeros((3, 3)), [[0.0, 1.0, 0.0]] * 3
+    new = reference.irradiance(scene, x, n, spp=16, seed=2, paths=reference.PathOptions(max_depth=2, chunk_size=7))
+    with pytest.warns(DeprecationWarning, match="chunk_size, max_depth"):
+        old = reference.irradiance(scene, x, n, spp=16, seed=2, max_depth=2, chunk_size=7)
+    assert old.mean.tobytes() == new.mean.tobytes() and old.stderr.tobytes() == new.stderr.tobytes()
+    with pytest.raises(InvalidArgumentError) as info:
+        reference.irradiance(scene, x, n, spp=4, paths=reference.PathOptions(), max_depth=2)
+    assert info.value.argument == "max_depth"
+    with pytest.raises(TypeError, match="max_dept"):
+        reference.irradiance(scene, x, n, spp=4, max_dept=2)
+
+
+def test_ray_log_collects_every_embree_query_and_the_old_global_still_works():
+    scene, _ = light_quad_scene()
+    x, n = np.zeros((2, 3)), [[0.0, 1.0, 0.0]] * 2
+    with reference.ray_log() as log:
+        est = reference.irradiance(scene, x, n, spp=8, seed=1)
+    assert est.rays == sum(entry[1].shape[0] for entry in log) > 0
+    assert {entry[0] for entry in log} <= {"intersect", "occluded"}
+    with pytest.warns(DeprecationWarning, match="ray_log"):
+        reference._ray_log = []
+    try:
+        est = reference.irradiance(scene, x, n, spp=8, seed=1)
+        assert est.rays == sum(entry[1].shape[0] for entry in reference._ray_log)
+    finally:
+        with pytest.warns(DeprecationWarning):
+            reference._ray_log = None
+    assert reference._ray_log is None
+
+
+def test_names_of_the_former_module_stay_importable():
+    from shprobe.reference import (DEFAULT_CHUNK_SIZE, DEFAULT_MAX_DEPTH, MAX_SH_ORDER, OFFSET_SCALE, Estimate,
+                                   PreparedScene, Strategy, _chunks_on_worker, prepare)
+    from shprobe.reference.estimator import _chunks_on_worker as task
+
+    assert _chunks_on_worker is task  # the cluster task, pickled by its module's name
+    assert (DEFAULT_CHUNK_SIZE, DEFAULT_MAX_DEPTH, MAX_SH_ORDER, OFFSET_SCALE) == (1 << 17, 64, 8, 1e-4)
+    assert all(callable(f) for f in (Estimate, PreparedScene, Strategy, prepare))

@@ -84,3 +84,11 @@ def test_render_needs_a_mode(capsys):
         main(["render", "furnace", "--camera", "0", "0", "1", "0", "0", "0", "40", "--size", "4", "4", "--spp", "4", "-o", "x.exr"])
     assert info.value.code == 2
     assert "--reference" in capsys.readouterr().err
+
+
+def test_cluster_options_live_in_one_module_and_keep_their_old_place():
+    from shprobe.commands import _cluster
+    from shprobe.commands import reference as reference_command
+
+    assert reference_command.add_cluster_options is _cluster.add_cluster_options
+    assert reference_command.cluster_client is _cluster.cluster_client

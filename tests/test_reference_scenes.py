@@ -27,7 +27,7 @@ def test_prepared_scene_gives_the_same_numbers():
 
 def test_progress_bar_runs(capsys):
     scene = scenes.load("furnace")
-    est = reference.radiance(scene, np.zeros((3, 3)), np.eye(3), spp=8, progress=True, chunk_size=8)
+    est = reference.radiance(scene, np.zeros((3, 3)), np.eye(3), spp=8, progress=True, paths=reference.PathOptions(chunk_size=8))
     assert est.mean.shape == (3, 3)
     assert "radiance" in capsys.readouterr().err
 
@@ -66,11 +66,11 @@ def test_two_rooms_strategies_agree():
     lo, hi = scene.bounds
     x = np.array([[2.0, lo[1], 2.0], [6.0, lo[1], 2.0], [7.0, 1.2, 3.9]])
     n = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
-    est = {s: reference.irradiance(scene, x, n, spp=65536, seed=12, strategy=s) for s in ("mis", "light", "bsdf")}
+    est = {s: reference.irradiance(scene, x, n, spp=65536, seed=12, paths=reference.PathOptions(strategy=s)) for s in ("mis", "light", "bsdf")}
     assert_same(est["mis"], est["light"])
     assert_same(est["mis"], est["bsdf"])
     # Direct plus indirect: every point gets some indirect light; the far room mostly so.
-    direct = reference.irradiance(scene, x, n, spp=65536, seed=13, max_depth=1)
+    direct = reference.irradiance(scene, x, n, spp=65536, seed=13, paths=reference.PathOptions(max_depth=1))
     assert np.all(est["mis"].mean - direct.mean > Z * np.sqrt(est["mis"].stderr ** 2 + direct.stderr ** 2))
 
 
@@ -85,15 +85,15 @@ def test_courtyard_sky_and_sun_strategies_agree():
     x = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, -3.0], [0.0, 2.0, 0.0], [0.0, 5.0, 0.0]])
     n = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.6, 0.0, 0.8], [0.0, 1.0, 0.0]])
     assert scene.bounds[1][1] < 5.0
-    mis = reference.irradiance(scene, x, n, spp=32768, seed=1, max_depth=4)
-    light = reference.irradiance(scene, x, n, spp=32768, seed=2, max_depth=4, strategy="light")
+    mis = reference.irradiance(scene, x, n, spp=32768, seed=1, paths=reference.PathOptions(max_depth=4))
+    light = reference.irradiance(scene, x, n, spp=32768, seed=2, paths=reference.PathOptions(max_depth=4, strategy="light"))
     assert_same(mis, light)
     # Without the sun, BSDF sampling joins in.
     no_sun = Scene(scene.positions, scene.indices, scene.material_ids, scene.materials, environment=scene.environment)
-    est = {s: reference.irradiance(no_sun, x, n, spp=32768, seed=3, max_depth=4, strategy=s) for s in ("mis", "bsdf")}
+    est = {s: reference.irradiance(no_sun, x, n, spp=32768, seed=3, paths=reference.PathOptions(max_depth=4, strategy=s)) for s in ("mis", "bsdf")}
     assert_same(est["mis"], est["bsdf"])
     # Above the walls nothing blocks the sun: its direct light is exactly E_sun (n . d) there.
     sun_only = Scene(scene.positions, scene.indices, scene.material_ids, scene.materials, sun=scene.sun)
-    direct = reference.irradiance(sun_only, x[3:], n[3:], spp=256, seed=4, max_depth=1)
+    direct = reference.irradiance(sun_only, x[3:], n[3:], spp=256, seed=4, paths=reference.PathOptions(max_depth=1))
     d = np.asarray(scene.sun.direction)
     assert_z(direct, np.outer(n[3:] @ d, scene.sun.irradiance))

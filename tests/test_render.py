@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import shprobe
 from shprobe import scenes
 from shprobe.bake import bake
 from shprobe.camera import Camera
@@ -233,13 +234,14 @@ def test_render_samples_base_colour_textures(tmp_path):
     sys.path.insert(0, str(Path(__file__).parent))
     from _textured import checker_texels, quad_point, srgb_to_linear, write_obj_quad
 
-    from shprobe.loaders import load_scene
+    from shprobe.scene import load_scene
 
     colours = [(200, 60, 30), (40, 120, 220)]
     name = write_obj_quad(tmp_path, checker_texels(colours)).name
     (tmp_path / "s.toml").write_text(f'[[mesh]]\npath = "{name}"\n[environment]\ncolor = [1.0, 1.0, 1.0]\n')
     scene = load_scene(tmp_path / "s.toml")
-    volume = bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2), margin=0.5), rays_per_probe=64, bounces=1)
+    grid = ProbeGrid.fit(scene, resolution=(2, 2, 2), margin=0.5)
+    volume = bake(scene, grid, shprobe.BakeSettings(rays_per_probe=64, bounces=1))
     camera = Camera(eye=(0.0, 3.0, 0.001), target=(0.0, 0.0, 0.0), fov_y=30.0, width=64, height=64)
     img = render(scene, volume, camera, mode="diffuse")
     # the checker centres (OBJ: v up the image), projected to pixels by ray casting the camera's own rays
@@ -250,6 +252,6 @@ def test_render_samples_base_colour_textures(tmp_path):
             p = quad_point((c + 0.5) / 2, 1.0 - (r + 0.5) / 2)
             pixel = int(np.argmin(np.linalg.norm(hit - p, axis=1)))
             albedo = srgb_to_linear(np.asarray(colours[(r + c) % 2]) / 255.0)
-            e = volume.irradiance(hit[pixel][None] + [0.0, 1e-3, 0.0], np.array([[0.0, 1.0, 0.0]]))[0]
+            e = shprobe.irradiance(volume, hit[pixel][None] + [0.0, 1e-3, 0.0], np.array([[0.0, 1.0, 0.0]]))[0]
             got = img.reshape(-1, 3)[pixel]
             assert np.allclose(got, albedo * e / np.pi, rtol=0.05), (r, c, got, albedo * e / np.pi)

@@ -176,7 +176,7 @@ def test_power_heuristic():
 
 def test_sample_points_in_the_cornell_box():
     import shprobe
-    from shprobe.validation.points import SamplePoints, query_points as validate_points
+    from shprobe.points import SamplePoints, query_points as validate_points
 
     scene = shprobe.scenes.load("cornell_box")
     pts = shprobe.sample_points(scene, 120, seed=4, free_fraction=0.25)

@@ -7,7 +7,6 @@ import pytest
 import warp as wp
 
 import shprobe
-from shprobe import conventions as cv
 from shprobe._arrays import resolve_device
 from shprobe.errors import InvalidArgumentError, ShprobeError
 from shprobe.kernels import scene as ks
@@ -449,3 +448,14 @@ def test_sun_too_bright_for_float32_is_refused():
         Sun((0.0, 1.0, 0.0), (1.0e38, 5.0, 5.0))
     with pytest.raises(InvalidArgumentError, match="degrees"):
         Sun((0.0, 1.0, 0.0), (1.0, 1.0, 1.0), angular_diameter=np.deg2rad(200.0))
+
+
+def test_scene_names_stay_importable_from_shprobe_scene():
+    from shprobe import scene
+    from shprobe.scene import lights as scene_lights, materials
+
+    assert scene.Material is materials.Material and scene.Texture is materials.Texture
+    assert scene.EnvironmentLight is scene_lights.EnvironmentLight and scene.Sun is scene_lights.Sun
+    assert scene.EmissiveTriangles is scene_lights.EmissiveTriangles
+    assert scene.orthonormal_frame is scene_lights.orthonormal_frame
+    assert all(hasattr(scene, name) for name in scene.__all__)

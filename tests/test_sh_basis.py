@@ -187,3 +187,22 @@ def test_eval_basis_rejects_bad_input():
         sh.eval_basis(np.zeros((1, 3)), 2)
     with pytest.raises(InvalidArgumentError, match="method"):
         sh.eval_basis(d, 4, method="fast")
+
+
+def test_sh_names_are_the_split_modules_own():
+    from shprobe.sh import filters as sh_filters, projection as sh_projection, rotation as sh_rotation
+
+    assert sh.eval_basis is sh_projection.eval_basis and sh.project_latlong is sh_projection.project_latlong
+    assert sh.irradiance is sh_filters.irradiance and sh.window is sh_filters.window
+    assert sh.rotate is sh_rotation.rotate and sh.zonal_rotate is sh_rotation.zonal_rotate
+    assert sh._check_order is sh_projection.check_order  # the old private name, for one release
+    assert all(hasattr(sh, name) for name in sh.__all__)
+
+
+def test_basis_method_is_a_closed_set():
+    d = np.array([[0.0, 0.6, 0.8]])
+    np.testing.assert_array_equal(sh.eval_basis(d, 4, method=sh.BasisMethod.RECURRENCE),
+                                  sh.eval_basis(d, 4, method="recurrence"))
+    with pytest.raises(InvalidArgumentError) as info:
+        sh.eval_basis(d, 2, method="taylor")
+    assert info.value.argument == "method"

@@ -9,19 +9,20 @@ import math
 import numpy as np
 import pytest
 
+from shprobe import BlendOptions
 from shprobe import conventions as cv
 from shprobe.errors import InvalidArgumentError
 from shprobe.grid import ProbeGrid
 from shprobe.scene import Material, Scene
-from shprobe.validate import (
+from shprobe.validation import (
     ValidateSettings,
     bake_irradiance_stderr,
     channel_stats,
     error_stats,
     luminance_stderr,
     nearest_surface_distance,
+    query_points,
     relative_errors,
-    sample_points,
 )
 from shprobe.volume import ProbeState, ProbeVolume
 
@@ -151,7 +152,7 @@ def _two_quads(area_a: float, area_b: float) -> Scene:
 def test_surface_points_are_area_weighted():
     scene = _two_quads(1.0, 3.0)
     n = 4000
-    q = sample_points(scene, n, seed=3, free_fraction=0.0)
+    q = query_points(scene, n, seed=3, free_fraction=0.0)
     on_b = int(np.count_nonzero(q.points[:, 0] > 5.0))
     # binomial with p = 3/4
     assert abs(on_b - 0.75 * n) < 4.0 * math.sqrt(n * 0.75 * 0.25)
@@ -165,9 +166,9 @@ def test_points_are_seeded():
     from shprobe.scenes import load
 
     scene = load("cornell_box")
-    a = sample_points(scene, 200, seed=5)
-    b = sample_points(scene, 200, seed=5)
-    c = sample_points(scene, 200, seed=6)
+    a = query_points(scene, 200, seed=5)
+    b = query_points(scene, 200, seed=5)
+    c = query_points(scene, 200, seed=6)
     np.testing.assert_array_equal(a.points, b.points)
     np.testing.assert_array_equal(a.normals, b.normals)
     assert not np.allclose(a.points, c.points)
@@ -196,7 +197,7 @@ def test_no_point_inside_the_cornell_blocks_or_near_a_probe():
     vol = ProbeVolume(grid=grid, order=2, coefficients=np.zeros((n, k, 3)), standard_error=np.zeros((n, k, 3)),
                       sample_count=np.zeros(n, np.int64), state=np.zeros(n, np.uint8), offsets=np.zeros((n, 3)),
                       backface_fraction=np.zeros(n), visibility=np.zeros((n, 4, 2)), visibility_max_distance=1.0)
-    q = sample_points(scene, 3000, seed=1, free_fraction=0.3, volume=vol, probe_clearance=0.3)
+    q = query_points(scene, 3000, seed=1, free_fraction=0.3, volume=vol, probe_clearance=0.3)
     assert q.count == 3000 and int(q.on_surface.sum()) == 2100
     for block, height in ((SHORT_BLOCK, 0.165), (TALL_BLOCK, 0.330)):
         below = q.points[:, 1] < height - 1e-3
@@ -238,7 +239,7 @@ def test_bake_stderr_matches_perturbed_volumes(rng):
                        backface_fraction=np.zeros(n), visibility=np.zeros((n, 4, 2)), visibility_max_distance=3.0)
     pts = rng.uniform(0.1, 0.9, size=(6, 3))
     nrm = rng.normal(size=(6, 3))
-    options = dict(visibility=False, backface=False)
+    options = dict(blend=BlendOptions(visibility=False, backface=False))
     predicted = bake_irradiance_stderr(base, pts, nrm, **options)
     draws = 1500
     samples = np.empty((draws, 6, 3))
@@ -254,7 +255,7 @@ def test_bake_stderr_matches_perturbed_volumes(rng):
 def test_wall_layout_puts_the_outer_probes_just_inside_the_bounds():
     from shprobe.scenes import load
     from shprobe.grid import WALL_INSET
-    from shprobe.validate import default_grid
+    from shprobe.validation import default_grid
 
     scene = load("cornell_box")
     lo, hi = scene.bounds
@@ -278,7 +279,7 @@ def test_free_points_keep_clear_of_the_walls():
     from shprobe.scenes import load
 
     scene = load("furnace")
-    q = sample_points(scene, 600, seed=2, free_fraction=1.0)
+    q = query_points(scene, 600, seed=2, free_fraction=1.0)
     assert not q.on_surface.any()
     wall_distance = np.min(1.0 - np.abs(q.points), axis=1)
     diag = float(np.linalg.norm(np.subtract(*scene.bounds)))
@@ -290,7 +291,7 @@ def test_free_points_keep_clear_of_the_walls():
 
 def test_leak_study_over_several_wall_pairs():
     """Each dark point's excess is over its own lit room's mean; pairs without points in both rooms drop out."""
-    from shprobe.validate import leak_study
+    from shprobe.validation import leak_study
 
     box = lambda lo, hi: (np.asarray(lo, float), np.asarray(hi, float))  # noqa: E731
     pairs = [(box([0, 0, 0], [1, 1, 1]), box([1, 0, 0], [2, 1, 1])),

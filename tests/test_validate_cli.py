@@ -12,7 +12,7 @@ import shprobe
 from shprobe.cli import main
 from shprobe.errors import InvalidArgumentError
 from shprobe.grid import ProbeGrid
-from shprobe.report import FIGURES
+from shprobe.validation.report import FIGURES
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,7 @@ def test_quick_run_metrics_are_sane(quick_report):
 
 
 def test_leak_metric_on_two_rooms():
-    from shprobe.validate import ValidateSettings, validate
+    from shprobe.validation import ValidateSettings, validate
 
     s = ValidateSettings.quick(glossy=False, convergence=False, encodings=False, images=False, attribution=False)
     r = validate("two_rooms", settings=s)
@@ -94,7 +94,7 @@ def furnace_volume(tmp_path_factory):
     from shprobe.scenes import load
 
     scene = load("furnace")
-    vol = bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2)), rays_per_probe=128)
+    vol = bake(scene, ProbeGrid.fit(scene, resolution=(2, 2, 2)), shprobe.BakeSettings(rays_per_probe=128))
     return vol.save(tmp_path_factory.mktemp("vol") / "furnace.npz")
 
 
@@ -112,7 +112,7 @@ def test_volume_of_another_scene(furnace_volume, capsys):
 
 
 def test_volume_of_another_scene_from_python(furnace_volume):
-    from shprobe.validate import ValidateSettings, validate
+    from shprobe.validation import ValidateSettings, validate
 
     with pytest.raises(InvalidArgumentError, match="another scene"):
         validate("cornell_box", volume=furnace_volume, settings=ValidateSettings.quick())
@@ -138,7 +138,7 @@ def test_bake_options_conflict_with_a_volume(furnace_volume, capsys):
 
 
 def test_result_json_has_no_nan():
-    from shprobe.validate import ValidateSettings, validate
+    from shprobe.validation import ValidateSettings, validate
 
     s = ValidateSettings.quick(points=60, glossy=False, convergence=False, encodings=False, images=False,
                                attribution=False, free_fraction=0.0)
@@ -151,7 +151,7 @@ def test_result_json_has_no_nan():
 
 def test_validate_runs_on_each_device(device):
     """Bake, query and shade on the device; the metrics agree in kind with the CPU defaults."""
-    from shprobe.validate import ValidateSettings, validate
+    from shprobe.validation import ValidateSettings, validate
 
     s = ValidateSettings.quick(points=120, convergence=False, encodings=False, images=False, attribution=False,
                                glossy_local=False, roughness=(0.5,))
@@ -163,7 +163,7 @@ def test_validate_runs_on_each_device(device):
 
 
 def test_switching_a_study_off_leaves_the_others_unchanged():
-    from shprobe.validate import ValidateSettings, validate
+    from shprobe.validation import ValidateSettings, validate
 
     base = dict(points=80, convergence=False, encodings=False, images=False, glossy_local=False, roughness=(0.5,))
     with_centres = validate("cornell_box", settings=ValidateSettings.quick(**base))
@@ -194,7 +194,7 @@ def test_full_run_figures_agree_with_the_kept_metrics():
     import json
     from pathlib import Path
 
-    from shprobe.validate import full_run_figures
+    from shprobe.validation import full_run_figures
 
     docs = Path(__file__).resolve().parent.parent / "docs" / "accuracy"
     for scene in ("cornell_box", "two_rooms", "courtyard", "furnace", "box_field", "atrium"):

@@ -270,3 +270,12 @@ def test_wrong_dtype_and_state(saved, tmp_path):
         _rewrite(saved, tmp_path / "dtype.npz", replace={"coefficients": np.zeros((12, 9, 3), np.int32)}), "dtype"
     )
     _expect_error(_rewrite(saved, tmp_path / "state.npz", replace={"state": np.full(12, 7, np.uint8)}), "unknown probe states")
+
+
+def test_the_former_irradiance_method_warns_and_gives_the_query(rng):
+    volume = make_volume(rng)
+    points = rng.uniform([0.1, 1.1, 2.1], [0.9, 1.4, 2.2], (5, 3))
+    normals = rng.normal(size=(5, 3))
+    with pytest.deprecated_call(match="shprobe.irradiance"):
+        old = volume.irradiance(points, normals)
+    np.testing.assert_array_equal(old, shprobe.irradiance(volume, points, normals))

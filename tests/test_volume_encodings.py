@@ -12,6 +12,7 @@ import pytest
 
 from shprobe import query, sh
 from shprobe import conventions as cv
+from shprobe.blend import BlendOptions
 from shprobe.encodings import Encoding, EncodingKind, cap_irradiance_f64
 from shprobe.errors import InvalidArgumentError, VolumeFormatError
 from shprobe.grid import ProbeGrid
@@ -19,7 +20,7 @@ from shprobe.volume import ProbeVolume, VolumeEncodeOptions, encode_volume, enco
 
 from _query_volumes import random_volume, synthetic_volume
 
-PLAIN = dict(validity=False, backface=False, visibility=False)
+PLAIN = BlendOptions(validity=False, backface=False, visibility=False)
 KINDS = [k.value for k in EncodingKind]
 
 
@@ -45,7 +46,7 @@ def encoded_volumes(order4_volume):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("options", [dict(), PLAIN, dict(normal_bias=0.05, view_bias=0.1)], ids=["ddgi", "plain", "bias"])
+@pytest.mark.parametrize("options", [BlendOptions(), PLAIN, BlendOptions(normal_bias=0.05, view_bias=0.1)], ids=["ddgi", "plain", "bias"])
 def test_kernel_matches_float64_mirror(device, kind, options, encoded_volumes):
     vol = encoded_volumes[kind]
     rng = np.random.default_rng(3)
@@ -53,8 +54,8 @@ def test_kernel_matches_float64_mirror(device, kind, options, encoded_volumes):
     points = vol.grid.positions()[rng.integers(0, vol.probe_count, n)] + rng.normal(size=(n, 3)) * 0.3
     normals = rng.normal(size=(n, 3)) * 2.0
     view = rng.normal(size=(n, 3))
-    got = query.irradiance(vol, points, normals, view_dirs=view, device=device, **options)
-    ref = query.irradiance_f64(vol, points, normals, view_dirs=view, **options)
+    got = query.irradiance(vol, points, normals, view_dirs=view, device=device, blend=options)
+    ref = query.irradiance_f64(vol, points, normals, view_dirs=view, blend=options)
     assert got.shape == (n, 3) and got.dtype == np.float32
     np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5 * np.abs(ref).max())
 
@@ -67,7 +68,7 @@ def test_at_a_probe_the_query_is_that_probes_own_decoder(device, kind, encoded_v
     rng = np.random.default_rng(5)
     probes = rng.integers(0, vol.probe_count, 40)
     normals = _unit(rng.normal(size=(40, 3)))
-    got = query.irradiance(vol, vol.grid.positions()[probes], normals, device=device, **PLAIN)  # lattice points
+    got = query.irradiance(vol, vol.grid.positions()[probes], normals, device=device, blend=PLAIN)  # lattice points
     local = vol.grid.directions_to_local(normals)
     want = np.stack([Encoding(vol.encoding, vol.encoded[p]).irradiance_f64(local[i:i + 1])[0]
                      for i, p in enumerate(probes)])
@@ -187,7 +188,7 @@ def test_one_cap_light_holds_a_sun_that_l2_blurs():
     at = np.repeat(grid.positions()[:1], len(normals), axis=0)
 
     def error(v) -> float:
-        e = query.irradiance_f64(v, at, normals, **PLAIN)
+        e = query.irradiance_f64(v, at, normals, blend=PLAIN)
         return float(np.mean(np.abs(cv.luminance(e) - cv.luminance(exact))) / np.mean(cv.luminance(exact)))
 
     l2, caps, full = error(encode_volume(vol, "l2")), error(encode_volume(vol, "l2+caps")), error(vol)
@@ -221,7 +222,7 @@ def test_bake_cli_stores_the_encoding(tmp_path):
 
 
 def test_validate_storage_study(tmp_path):
-    from shprobe.validate import ValidateSettings, validate
+    from shprobe.validation import ValidateSettings, validate
 
     s = ValidateSettings.quick(points=120, glossy=False, convergence=False, attribution=False, images=False,
                                encodings=False, compare_uniform=False, storage=True, order=4, rays=64)

@@ -15,7 +15,7 @@ import functools
 import math
 import sys
 import threading
-from typing import Callable, Iterator, TextIO
+from typing import Callable, Iterable, Iterator, SupportsFloat, TextIO
 
 __all__ = ["COMPILE_MESSAGE", "announce_compiles", "number_text", "rgb_text", "percent_text"]
 
@@ -102,7 +102,7 @@ def announce_compiles(stream: TextIO | None = None, *, write: Callable[[str], No
             setattr(module, name, original)
 
 
-def number_text(value, digits: int = 3) -> str:
+def number_text(value: SupportsFloat, digits: int = 3) -> str:
     """``value`` to ``digits`` significant digits (``0.0123``, ``1.23e+05``; ``-`` for NaN)."""
     v = float(value)
     if math.isnan(v):
@@ -112,12 +112,12 @@ def number_text(value, digits: int = 3) -> str:
     return f"{v:.{digits}g}"
 
 
-def rgb_text(values, digits: int = 3) -> str:
+def rgb_text(values: Iterable[SupportsFloat], digits: int = 3) -> str:
     """An RGB triple as ``[0.123, 0.0456, 1.2]``, each to ``digits`` significant digits."""
     return "[" + ", ".join(number_text(v, digits) for v in values) + "]"
 
 
-def percent_text(fraction, digits: int = 3) -> str:
+def percent_text(fraction: SupportsFloat, digits: int = 3) -> str:
     """A fraction as a percentage to ``digits`` significant digits (``12.3%``, ``0.0412%``)."""
     v = float(fraction)
     if not math.isfinite(v):

@@ -12,24 +12,35 @@ and checkpoints (:mod:`shprobe.distributed`); the summary names the workers.
 
 from __future__ import annotations
 
-
+import argparse
+import shutil
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from shprobe.commands._progress import number_text
-from shprobe.commands.reference import add_cluster_options, cluster_client
-from shprobe.encodings import EncodingKind
-from shprobe.grid import ProbeLayout
-from shprobe.volume import encode_volume, encoding_min_order
+from .._arrays import resolve_device
+from ..adaptive import AdaptiveGrid, PlacementOptions
+from ..bake import BakeProgress, BakeRuntime, BakeSettings, DarkSceneWarning, bake
+from ..distributed import device_names, workers_text
+from ..encodings import EncodingKind
+from ..errors import InvalidArgumentError
+from ..fit import FitOptions
+from ..grid import ProbeGrid, ProbeLayout
+from ..scene import Scene
+from ..scenes import resolve
+from ..volume import ProbeVolume, encode_volume, encoding_min_order
+from ._cluster import add_cluster_options, cluster_client
+from ._progress import number_text
+from .fit import fit_with_bar, summary
 
 #: ``--layout`` choices: the adaptive octree (the default without --spacing/--resolution) or a uniform grid.
 LAYOUTS = ["adaptive"] + [m.value for m in ProbeLayout]
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "bake",
         help="bake an SH probe volume (Warp path tracing) into OUT.npz",
@@ -89,17 +100,14 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def checkpoint_dir(output) -> Path:
+def checkpoint_dir(output: str | Path) -> Path:
+    """Where the bake of ``output`` keeps its finished bricks: ``OUT.partial/``."""
     out = Path(output)
     return out.with_name(out.name + ".partial")
 
 
-def placed_grid(scene, args):
+def placed_grid(scene: Scene, args: argparse.Namespace) -> ProbeGrid | AdaptiveGrid:
     """The grid ``--layout`` and its options ask for (see :data:`LAYOUTS`)."""
-    from shprobe.adaptive import AdaptiveGrid, PlacementOptions
-    from shprobe.errors import InvalidArgumentError
-    from shprobe.grid import ProbeGrid
-
     uniform_args = args.spacing is not None or args.resolution is not None
     layout = args.layout or (ProbeLayout.WALLS.value if uniform_args else "adaptive")
     adaptive_args = [f"--{k.replace('_', '-')}" for k in ("max_spacing", "min_spacing", "probe_budget",
@@ -119,13 +127,9 @@ def placed_grid(scene, args):
     return ProbeGrid.fit(scene, spacing=args.spacing, resolution=resolution, margin=args.margin, layout=layout)
 
 
-def _check_devices(args):
+def _check_devices(args: argparse.Namespace):
     """The Warp device of this process (the fit's; every worker's without ``--devices``); the devices of a local
     cluster's workers checked here too, a remote cluster's left to its workers."""
-    from shprobe._arrays import resolve_device
-    from shprobe.distributed import device_names
-    from shprobe.errors import InvalidArgumentError
-
     if args.devices is not None and args.device is not None:
         raise InvalidArgumentError("--devices", "gives each worker its device: drop --device")
     try:
@@ -139,113 +143,78 @@ def _check_devices(args):
     return resolve_device(args.device or (args.devices or ["cpu"])[0])
 
 
-def run(args) -> int:
-    from shprobe._arrays import cpu_thread_count
-    from shprobe.bake import BakeSettings, DarkSceneWarning, bake
-    from shprobe.errors import InvalidArgumentError
-    from shprobe.scenes import resolve
+def bake_settings(args: argparse.Namespace) -> BakeSettings:
+    """The :class:`BakeSettings` of the flags (checked before the progress bar starts, so an error stays one line)."""
+    maps = {} if args.visibility_map is None else {"visibility_map_size": args.visibility_map}
+    return BakeSettings(rays_per_probe=args.rays, rays_per_pass=args.rays_per_pass, bounces=args.bounces,
+                        order=args.order, seed=args.seed, target_error=args.target_error, **maps)
 
-    device = _check_devices(args)  # a missing device fails before anything starts
-    scene = resolve(args.scene)  # its loader's warnings print as one line each (shprobe.cli)
-    scene.require_light(args.scene, allow_dark=args.allow_dark)
-    grid = placed_grid(scene, args)
+
+def _print_placement(grid: ProbeGrid | AdaptiveGrid, args: argparse.Namespace) -> None:
+    """The grid, and for an adaptive one where each of its placement numbers came from."""
     print(f"grid: {grid.describe()}")
     placement = getattr(grid, "placement", None)
-    if placement is not None:
-        given = {"max_spacing": args.max_spacing, "min_spacing": args.min_spacing,
-                 "probe_budget": args.probe_budget if args.probe_density is None else args.probe_density}
-        how = lambda k: "given" if given[k] is not None else "from the scene"  # noqa: E731
-        if args.probe_density is not None:
-            how = lambda k, how=how: (f"{number_text(args.probe_density)} per m^2 of surface"  # noqa: E731
-                                      if k == "probe_budget" else how(k))
-        print(f"placement: max spacing {number_text(placement.max_spacing)} m ({how('max_spacing')}), min spacing "
-              f"{number_text(placement.min_spacing)} m ({how('min_spacing')}), probe budget {placement.probe_budget} "
-              f"({how('probe_budget')})")
-    # settings are checked before the progress bar starts, so an error stays one line
-    maps = {} if args.visibility_map is None else {"visibility_map_size": args.visibility_map}
-    BakeSettings(rays_per_probe=args.rays, rays_per_pass=args.rays_per_pass, bounces=args.bounces,
-                 order=args.order, seed=args.seed, target_error=args.target_error, **maps)
-    cpu_thread_count(args.threads)
-    if args.encoding is not None and args.order < encoding_min_order(args.encoding):
-        raise InvalidArgumentError("--encoding", f"{args.encoding} needs --order {encoding_min_order(args.encoding)} "
-                                                 f"or more, got {args.order}")
-    fit_options = None
-    if args.fit:
-        from shprobe.fit import FitOptions
+    if placement is None:
+        return
+    given = {"max_spacing": args.max_spacing, "min_spacing": args.min_spacing,
+             "probe_budget": args.probe_budget if args.probe_density is None else args.probe_density}
 
-        fit_options = FitOptions(seed=args.seed)
-    ckpt = checkpoint_dir(args.output)
-    if args.resume and not (ckpt / "manifest.json").is_file():
-        raise InvalidArgumentError("--resume", f"no interrupted bake to resume at {ckpt}")
+    def how(k: str) -> str:
+        if k == "probe_budget" and args.probe_density is not None:
+            return f"{number_text(args.probe_density)} per m^2 of surface"
+        return "given" if given[k] is not None else "from the scene"
 
-    bar = None
-    label = f"bake {scene.name or args.scene}"
+    print(f"placement: max spacing {number_text(placement.max_spacing)} m ({how('max_spacing')}), min spacing "
+          f"{number_text(placement.min_spacing)} m ({how('min_spacing')}), probe budget {placement.probe_budget} "
+          f"({how('probe_budget')})")
 
-    def progress(p) -> None:
-        nonlocal bar
-        if args.no_progress:
+
+class BakeBar:
+    """A tqdm bar over the bake's probes (opened with the first report, so refused input stays one line)."""
+
+    def __init__(self, desc: str, total: int, enabled: bool = True):
+        self.desc, self.total, self.enabled = desc, total, enabled
+        self.bar = None
+
+    def __call__(self, p: BakeProgress) -> None:
+        if not self.enabled:
             return
-        if bar is None:  # opened with the bake's first report, so input refused up front prints one line
-            from tqdm import tqdm
-
-            bar = tqdm(total=grid.probe_count, unit="probe", desc=label,
-                       dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.0f}/{total} probes [{elapsed}<{remaining}{postfix}]")
-        bar.n = min(float(p.probes_done), float(p.probe_count))
+        if self.bar is None:
+            self.bar = tqdm(total=self.total, unit="probe", desc=self.desc, dynamic_ncols=True,
+                            bar_format="{l_bar}{bar}| {n:.0f}/{total} probes [{elapsed}<{remaining}{postfix}]")
+        self.bar.n = min(float(p.probes_done), float(p.probe_count))
         tracing_s = p.elapsed_s - p.kernel_load_s  # compile time on a cold cache is not tracing
         rate = p.segments_traced / tracing_s if tracing_s > 0 else 0.0
-        bar.set_postfix_str(f"{number_text(rate / 1e6)} M rays/s", refresh=False)
-        bar.refresh()
+        self.bar.set_postfix_str(f"{number_text(rate / 1e6)} M rays/s", refresh=False)
+        self.bar.refresh()
 
-    t0 = time.perf_counter()
+    def close(self, failed: bool = False) -> None:
+        if self.bar is not None:
+            if failed:
+                self.bar.leave = False  # the error line replaces it
+            self.bar.close()
+
+
+def _baked(scene: Scene, grid, settings: BakeSettings, args: argparse.Namespace, device, ckpt: Path) -> ProbeVolume:
+    """The bake the flags ask for, under a progress bar, on a cluster when they name one."""
+    bar = BakeBar(f"bake {scene.name or args.scene}", grid.probe_count, enabled=not args.no_progress)
     try:
         with warnings.catch_warnings(), cluster_client(args) as client:
-            warnings.simplefilter("ignore", DarkSceneWarning)  # refused above unless --allow-dark asked for it
+            warnings.simplefilter("ignore", DarkSceneWarning)  # refused earlier unless --allow-dark asked for it
             if client is not None:
-                label += f" on {len(client.nthreads())} workers"
-            volume = bake(
-                scene,
-                grid,
-                rays_per_probe=args.rays,
-                rays_per_pass=args.rays_per_pass,
-                bounces=args.bounces,
-                order=args.order,
-                seed=args.seed,
-                target_error=args.target_error,
-                device=device,
-                threads=args.threads,
-                brick_size=args.brick_size,
-                checkpoint=ckpt,
-                resume=args.resume,
-                keep_checkpoint=True,
-                progress=progress,
-                client=client,
-                devices=args.devices,
-                **maps,
-            )
+                bar.desc += f" on {len(client.nthreads())} workers"
+            runtime = BakeRuntime(device=device, threads=args.threads, brick_size=args.brick_size, checkpoint=ckpt,
+                                  resume=args.resume, keep_checkpoint=True, progress=bar, client=client,
+                                  devices=args.devices)
+            volume = bake(scene, grid, settings, runtime=runtime)
     except BaseException:
-        if bar is not None:
-            bar.leave = False  # the error line replaces it
+        bar.close(failed=True)
         raise
-    finally:
-        if bar is not None:
-            bar.close()
-    fitted = None
-    if fit_options is not None:
-        from shprobe.commands.fit import fit_with_bar
+    bar.close()
+    return volume
 
-        fitted = fit_with_bar(scene, volume, fit_options, device=device, threads=args.threads,
-                              label=scene.name or args.scene, progress=not args.no_progress)
-    final = fitted if fitted is not None else volume
-    if args.encoding is not None:
-        t_enc = time.perf_counter()
-        final = encode_volume(final, args.encoding)
-        print(f"encoded: {args.encoding}, {final.encoded.shape[1]} floats per probe, "
-              f"{time.perf_counter() - t_enc:.1f} s")
-    path = final.save(args.output)
-    import shutil
 
-    shutil.rmtree(ckpt, ignore_errors=True)
-    seconds = time.perf_counter() - t0
+def _print_summary(path, volume: ProbeVolume, seconds: float) -> None:
     states = np.bincount(volume.state, minlength=3)
     meta = volume.metadata
     load_s = meta["kernel_load_seconds"]
@@ -258,11 +227,40 @@ def run(args) -> int:
         f"{number_text(this_run / tracing_s / 1e6)} M rays/s, {seconds:.1f} s{compiled}"
     )
     if "workers" in meta:
-        from shprobe.distributed import workers_text
-
         print(workers_text(meta["workers"], "brick"))
-    if fitted is not None:
-        from shprobe.commands.fit import summary
 
+
+def run(args: argparse.Namespace) -> int:
+    device = _check_devices(args)  # a missing device fails before anything starts
+    scene = resolve(args.scene)  # its loader's warnings print as one line each (shprobe.cli)
+    scene.require_light(args.scene, allow_dark=args.allow_dark)
+    grid = placed_grid(scene, args)
+    _print_placement(grid, args)
+    settings = bake_settings(args)
+    BakeRuntime(threads=args.threads, brick_size=args.brick_size)  # checked up front too
+    if args.encoding is not None and args.order < encoding_min_order(args.encoding):
+        raise InvalidArgumentError("--encoding", f"{args.encoding} needs --order {encoding_min_order(args.encoding)} "
+                                                 f"or more, got {args.order}")
+    fit_options = FitOptions(seed=args.seed) if args.fit else None
+    ckpt = checkpoint_dir(args.output)
+    if args.resume and not (ckpt / "manifest.json").is_file():
+        raise InvalidArgumentError("--resume", f"no interrupted bake to resume at {ckpt}")
+
+    t0 = time.perf_counter()
+    volume = _baked(scene, grid, settings, args, device, ckpt)
+    fitted = None
+    if fit_options is not None:
+        fitted = fit_with_bar(scene, volume, fit_options, device=device, threads=args.threads,
+                              label=scene.name or args.scene, progress=not args.no_progress)
+    final = fitted if fitted is not None else volume
+    if args.encoding is not None:
+        t_enc = time.perf_counter()
+        final = encode_volume(final, args.encoding)
+        print(f"encoded: {args.encoding}, {final.encoded.shape[1]} floats per probe, "
+              f"{time.perf_counter() - t_enc:.1f} s")
+    path = final.save(args.output)
+    shutil.rmtree(ckpt, ignore_errors=True)
+    _print_summary(path, volume, time.perf_counter() - t0)
+    if fitted is not None:
         print(f"fitted: {summary(fitted)}")
     return 0

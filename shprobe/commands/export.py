@@ -7,8 +7,10 @@ order than a 9-coefficient format holds is refused unless ``--truncate``.
 
 from __future__ import annotations
 
+import argparse
 
-def register(subparsers) -> None:
+
+def register(subparsers: argparse._SubParsersAction) -> None:
     from shprobe.export import ApvBands, DdgiEncoding, ExportFormat
 
     p = subparsers.add_parser(
@@ -37,7 +39,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from shprobe.errors import InvalidArgumentError
     from shprobe.export import ExportOptions, TextureEncoding, export
     from shprobe.volume import ProbeVolume

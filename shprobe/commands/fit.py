@@ -7,10 +7,19 @@ the fitted volume, same format, to ``-o F.npz`` (atomically).
 
 from __future__ import annotations
 
-import sys
-
+import argparse
 import dataclasses
+import sys
 import warnings
+from typing import Any
+
+from tqdm import tqdm
+
+from .._arrays import cpu_thread_count, resolve_device
+from ..fit import FitOptions, FitProgress, fit
+from ..scene import Scene
+from ..scenes import resolve
+from ..volume import ProbeVolume
 
 #: Command-line flags and the :class:`~shprobe.fit.FitOptions` fields they set: ``(flag, type, metavar, help)``.
 OPTION_FLAGS = {
@@ -32,12 +41,10 @@ OPTION_FLAGS = {
 
 
 def _default(name: str):
-    from shprobe.fit import FitOptions
-
     return {f.name: f.default for f in dataclasses.fields(FitOptions)}[name]
 
 
-def add_fit_options(p, *, seed: bool = True) -> None:
+def add_fit_options(p: argparse.ArgumentParser, *, seed: bool = True) -> None:
     """The :class:`~shprobe.fit.FitOptions` flags (``--seed`` unless the command has its own)."""
     for name, (flag, kind, metavar, text) in OPTION_FLAGS.items():
         default = _default(name)
@@ -48,15 +55,13 @@ def add_fit_options(p, *, seed: bool = True) -> None:
                        help="seed of the sample points and rays (default 0)")
 
 
-def fit_options(args, seed: int):
+def fit_options(args: argparse.Namespace, seed: int) -> FitOptions:
     """The :class:`~shprobe.fit.FitOptions` of parsed ``args`` (unset flags keep the defaults)."""
-    from shprobe.fit import FitOptions
-
     given = {name: getattr(args, name) for name in OPTION_FLAGS if getattr(args, name, None) is not None}
     return FitOptions(seed=seed, **given)
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "fit",
         help="least-squares fit of a baked volume to light traced at sample points (writes F.npz)",
@@ -81,12 +86,10 @@ class FitBar:
         self.enabled = enabled
         self.bar = None
 
-    def __call__(self, p) -> None:
+    def __call__(self, p: FitProgress) -> None:
         if not self.enabled:
             return
         if self.bar is None:
-            from tqdm import tqdm
-
             self.bar = tqdm(total=1, desc=self.desc, unit="sample", dynamic_ncols=True,
                             bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} samples [{elapsed}<{remaining}{postfix}]")
         if p.stage == "load":
@@ -110,7 +113,7 @@ class FitBar:
             self.bar.close()
 
 
-def summary(volume) -> str:
+def summary(volume: ProbeVolume) -> str:
     """One line on a fitted volume's ``metadata["fit"]``."""
     f = volume.metadata["fit"]
     s = f["samples"]
@@ -129,11 +132,9 @@ def summary(volume) -> str:
             f"{f['fit_seconds']:.1f} s{compiled}")
 
 
-
-def fit_with_bar(scene, volume, options, *, device, threads, label: str, progress: bool):
+def fit_with_bar(scene: Scene, volume: ProbeVolume, options: FitOptions, *, device: Any, threads: int | None,
+                 label: str, progress: bool) -> ProbeVolume:
     """:func:`shprobe.fit.fit` under a :class:`FitBar`, its warnings (a declined fit) printed as one line each."""
-    from shprobe.fit import fit
-
     bar = FitBar(f"fit {label}", enabled=progress)
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -148,11 +149,7 @@ def fit_with_bar(scene, volume, options, *, device, threads, label: str, progres
     return fitted
 
 
-def run(args) -> int:
-    from shprobe._arrays import cpu_thread_count, resolve_device
-    from shprobe.scenes import resolve
-    from shprobe.volume import ProbeVolume
-
+def run(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)  # a missing device fails before anything starts
     options = fit_options(args, args.seed)  # bad values fail before the progress bar
     cpu_thread_count(args.threads)

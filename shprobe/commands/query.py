@@ -8,13 +8,21 @@ irradiance (W/m^2) to ``-o`` atomically: on any error nothing is written.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 from pathlib import Path
 
 import numpy as np
 
+from ..blend import add_blend_arguments, blend_from_args
+from ..errors import InvalidArgumentError, ShprobeFileError
+from ..query import irradiance
+from ..volume import ProbeVolume
+from .._io import atomic_path
+from ._progress import rgb_text
 
-def register(subparsers) -> None:
+
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "query",
         help="irradiance of a probe volume at points (.npy in, .npy out)",
@@ -25,11 +33,7 @@ def register(subparsers) -> None:
     p.add_argument("--normals", required=True, metavar="N.npy", help="[N, 3] surface normals (need not be unit)")
     p.add_argument("--view-dirs", metavar="V.npy", help="[N, 3] directions towards the viewer (enables the view bias)")
     p.add_argument("-o", "--output", required=True, metavar="E.npy", help="[N, 3] float32 irradiance, W/m^2")
-    p.add_argument("--normal-bias", type=float, default=None, metavar="M", help="normal bias, metres")
-    p.add_argument("--view-bias", type=float, default=None, metavar="M", help="view bias, metres")
-    p.add_argument("--no-validity", action="store_true", help="blend invalid probes too")
-    p.add_argument("--no-backface", action="store_true", help="no back-face weighting")
-    p.add_argument("--no-visibility", action="store_true", help="no Chebyshev visibility weighting")
+    add_blend_arguments(p)
     p.add_argument("--sh", action="store_true",
                    help="blend the SH coefficients even when the volume stores an irradiance encoding")
     p.add_argument("--device", default="cpu", metavar="cpu|cuda", help="Warp device (default cpu)")
@@ -38,8 +42,6 @@ def register(subparsers) -> None:
 
 
 def _load_npy(path: str, option: str) -> np.ndarray:
-    from shprobe.errors import ShprobeFileError
-
     p = Path(path)
     if not p.is_file():
         raise ShprobeFileError(p, f"no such file (given to {option})")
@@ -52,12 +54,8 @@ def _load_npy(path: str, option: str) -> np.ndarray:
     return a
 
 
-def run(args) -> int:
-    from shprobe import query
-    from shprobe._io import atomic_path
-    from shprobe.errors import InvalidArgumentError
-    from shprobe.volume import ProbeVolume
-
+def run(args: argparse.Namespace) -> int:
+    blend = blend_from_args(args)  # a bad bias names its flag before any file is read
     volume = ProbeVolume.load(args.volume)
     if args.sh and volume.encoding is not None:
         volume = dataclasses.replace(volume, encoding=None, encoded=None)
@@ -66,25 +64,19 @@ def run(args) -> int:
         path = getattr(args, attr)
         arrays[attr] = None if path is None else _load_npy(path, option)
     try:
-        e = query.irradiance(
-            volume, arrays["points"], arrays["normals"], view_dirs=arrays["view_dirs"],
-            normal_bias=args.normal_bias, view_bias=args.view_bias, validity=not args.no_validity,
-            backface=not args.no_backface, visibility=not args.no_visibility, device=args.device,
-            threads=args.threads,
-        )
+        e = irradiance(volume, arrays["points"], arrays["normals"], view_dirs=arrays["view_dirs"], blend=blend,
+                       device=args.device, threads=args.threads)
     except InvalidArgumentError as exc:
         files = {"points": "--points", "normals": "--normals", "view_dirs": "--view-dirs"}
         if exc.argument in files:  # the option and the file it named
             raise InvalidArgumentError(f"{files[exc.argument]} {getattr(args, exc.argument)}", exc.problem) from None
-        if exc.argument in ("normal_bias", "view_bias", "threads"):
-            raise InvalidArgumentError("--" + exc.argument.replace("_", "-"), exc.problem) from None
+        if exc.argument == "threads":
+            raise InvalidArgumentError("--threads", exc.problem) from None
         raise
     out = Path(args.output)
     with atomic_path(out, suffix=".npy") as tmp:
         with open(tmp, "wb") as f:
             np.save(f, np.asarray(e, dtype=np.float32))
-    from ._progress import rgb_text
-
     mean = f"{rgb_text(np.asarray(e, dtype=np.float64).mean(axis=0))} W/m^2" if e.shape[0] else "-"
     source = "" if volume.encoding is None else f" (from its {volume.encoding.value} encoding)"
     print(f"wrote {out}: {e.shape[0]} points, mean irradiance {mean}{source}")

@@ -3,24 +3,29 @@
 Reads ``[N, 3]`` points and normals from ``.npy`` files and writes an ``.npz`` with
 ``mean [N, 3]`` and ``stderr [N, 3]`` (W/m^2), plus ``spp`` and ``seed``, atomically.
 ``--workers N`` (a local cluster) or ``--scheduler ADDRESS`` traces on a Dask cluster, with the
-same result (:mod:`shprobe.distributed`).
+same result (:mod:`shprobe.distributed`, options from :mod:`shprobe.commands._cluster`).
 """
 
 from __future__ import annotations
 
-import contextlib
-from typing import Iterator
+import argparse
 
 import numpy as np
 
+from .. import reference
 from .._io import atomic_path
-from ..errors import InvalidArgumentError, ShprobeFileError
+from ..errors import ShprobeFileError
+from ..reference import DEFAULT_MAX_DEPTH, PathOptions, Strategy
+from ..scenes import resolve
+from ._cluster import add_cluster_options, cluster_client
+from ._progress import percent_text, rgb_text
+
+__all__ = ["add_transport_options", "transport_kwargs", "add_cluster_options", "cluster_client", "load_npy",
+           "register"]
 
 
-def add_transport_options(parser, *, spp_required: bool = True) -> None:
+def add_transport_options(parser: argparse.ArgumentParser, *, spp_required: bool = True) -> None:
     """Options every reference estimate takes (shared with ``shprobe render --reference``)."""
-    from ..reference import DEFAULT_MAX_DEPTH, Strategy
-
     parser.add_argument("--spp", type=int, required=spp_required, default=None,
                         help="independent samples (paths) per point or pixel")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -32,45 +37,13 @@ def add_transport_options(parser, *, spp_required: bool = True) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def transport_kwargs(args) -> dict:
-    return dict(spp=args.spp, seed=args.seed, max_depth=args.max_depth, strategy=args.strategy,
+def transport_kwargs(args: argparse.Namespace) -> dict:
+    """The keywords of a reference estimate from :func:`add_transport_options`' arguments."""
+    return dict(spp=args.spp, seed=args.seed, paths=PathOptions(max_depth=args.max_depth, strategy=args.strategy),
                 threads=args.threads, progress=False if args.no_progress else None)
 
 
-def add_cluster_options(parser, *, devices: bool = False) -> None:
-    """``--workers N`` / ``--scheduler ADDRESS`` (and, with ``devices``, ``--devices``): run on a Dask cluster
-    (:mod:`shprobe.distributed`); :func:`cluster_client` opens it."""
-    group = parser.add_argument_group("cluster", 'run on a Dask cluster (needs the extra: pip install "shprobe[dask]")')
-    where = group.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="a local cluster of N worker processes, the machine's cores divided among them")
-    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                       help="the running cluster whose scheduler is at ADDRESS (tcp://host:8786)")
-    if devices:
-        group.add_argument("--devices", nargs="+", default=None, metavar="DEVICE",
-                           help="one Warp device per worker, e.g. cuda:0 cuda:1 (without --workers or --scheduler: "
-                           "a local cluster of one worker per device)")
-
-
-@contextlib.contextmanager
-def cluster_client(args) -> Iterator:
-    """The ``dask.distributed.Client`` that :func:`add_cluster_options`' arguments ask for, closed on exit
-    (a local cluster shut down); None when they ask for none."""
-    workers, devices = args.workers, getattr(args, "devices", None)
-    if workers is not None and workers < 1:
-        raise InvalidArgumentError("--workers", f"must be at least 1, got {workers}")
-    if workers is None and args.scheduler is None and devices:
-        workers = len(devices)
-    if workers is None and args.scheduler is None:
-        yield None
-        return
-    from ..distributed import connect
-
-    with connect(workers=workers, scheduler=args.scheduler, threads=getattr(args, "threads", None)) as client:
-        yield client
-
-
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "reference", help="ground-truth irradiance at points (Embree path tracer)",
         description="Irradiance at points facing normals, with standard errors, from the Embree "
@@ -86,6 +59,7 @@ def register(subparsers) -> None:
 
 
 def load_npy(path: str) -> np.ndarray:
+    """The array in the ``.npy`` file ``path``, or one :class:`~shprobe.errors.ShprobeFileError`."""
     try:
         return np.load(path, allow_pickle=False)
     except FileNotFoundError:
@@ -94,11 +68,7 @@ def load_npy(path: str) -> np.ndarray:
         raise ShprobeFileError(path, f"not a readable .npy array ({exc})") from None
 
 
-def _run(args) -> int:
-    from .. import reference
-    from ..scenes import resolve
-    from ._progress import rgb_text
-
+def _run(args: argparse.Namespace) -> int:
     scene = resolve(args.scene)
     points = load_npy(args.points)
     normals = load_npy(args.normals)
@@ -112,10 +82,8 @@ def _run(args) -> int:
     return 0
 
 
-def _noise_text(est) -> str:
+def _noise_text(est: reference.Estimate) -> str:
     """The largest relative standard error over the points and channels that receive light."""
-    from ._progress import percent_text
-
     if est.spp < 2:
         return "no standard error from 1 sample per point"
     lit = est.mean > 0.0

@@ -9,13 +9,21 @@ an exclusive group. Without ``--camera`` the scene's default view is used (the v
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 
+from .. import reference
 from ..errors import InvalidArgumentError
+from ..imageio import write_exr, write_png
+from ..render import (add_volume_arguments, camera_from_args, camera_text, check_exposure, require_pillow,
+                      run_volume_render)
+from ..scenes import resolve
+from ._progress import rgb_text
 from .reference import add_transport_options, transport_kwargs
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "render", help="render an image through a pinhole camera",
         description="Render SCENE through a pinhole camera to a linear EXR (and optionally a tone-mapped PNG).",
@@ -23,8 +31,6 @@ def register(subparsers) -> None:
     parser.add_argument("scene", metavar="SCENE", help="a built-in scene name (see `shprobe scene list`) or a path")
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--reference", action="store_true", help="the Embree reference path tracer (ground truth)")
-    from ..render import add_volume_arguments
-
     add_volume_arguments(parser, mode)
     parser.add_argument("--camera", type=float, nargs=7, default=None,
                         metavar=("EYE_X", "EYE_Y", "EYE_Z", "TARGET_X", "TARGET_Y", "TARGET_Z", "FOV"),
@@ -44,26 +50,15 @@ def register(subparsers) -> None:
     parser.set_defaults(func=_run)
 
 
-def _run(args) -> int:
+def _run(args: argparse.Namespace) -> int:
     if args.mode is not None:
-        from ..render import run_volume_render
-
         return run_volume_render(args)
     if args.spp is None:
         raise InvalidArgumentError("--spp", "--reference needs --spp (paths per pixel)")
     if args.volume is not None:
         raise InvalidArgumentError("VOLUME", "a probe volume is shaded with --mode, not --reference")
-    from .. import reference
-    from ..imageio import write_exr, write_png
-    from ..render import camera_from_args, camera_text, check_exposure
-    from ..scenes import resolve
-    from ._progress import rgb_text
-
-    if args.png:
-        try:  # fail before a long render, not after it
-            import PIL  # noqa: F401
-        except ImportError:
-            raise InvalidArgumentError("--png", "PNG output needs Pillow, which is not installed") from None
+    if args.png:  # fail before a long render, not after it
+        require_pillow()
         check_exposure(args.exposure)
     scene = resolve(args.scene)
     scene.require_light(args.scene, allow_dark=args.allow_dark)

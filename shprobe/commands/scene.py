@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 
-def register(subparsers) -> None:
+
+def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("scene", help="inspect a scene (built-in name, mesh file or manifest)")
     sub = parser.add_subparsers(dest="scene_command", metavar="ACTION", parser_class=type(parser))
     info = sub.add_parser("info", help="print triangles, materials, emitters, environment, sun and bounds")

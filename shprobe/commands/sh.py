@@ -18,6 +18,7 @@ import numpy as np
 from .. import conventions as cv
 from .. import encodings as enc
 from .. import sh
+from .._arrays import DeviceLike
 from ..encodings import ERROR_NORMALS, REFERENCE_HEIGHT, REFERENCE_WIDTH
 from ..envmap import load_latlong, projection_image
 from ..errors import InvalidArgumentError
@@ -68,7 +69,7 @@ def brute_force_irradiance(image: np.ndarray, normals: np.ndarray) -> np.ndarray
     return cos @ (image.reshape(-1, c) * sa[:, None])
 
 
-def truncation_error(coeffs: np.ndarray, image: np.ndarray, *, device=None) -> dict:
+def truncation_error(coeffs: np.ndarray, image: np.ndarray, *, device: DeviceLike = None) -> dict:
     """Mean and max of ``|E_sh - E| / mean(E)`` in luminance over :data:`ERROR_NORMALS` normals.
 
     ``E`` is :func:`shprobe.encodings.reference_irradiance` of ``image`` (a cell-moment convolution,
@@ -250,7 +251,7 @@ def _write_encodings_table(out, title: str, rows: list[dict]) -> None:
     out.write(f"E_ref: {REFERENCE_TEXT}\n")
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "sh",
         help="project an environment map onto spherical harmonics",

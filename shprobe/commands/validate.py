@@ -9,14 +9,28 @@ unfitted and fitted side by side at the same points.
 
 from __future__ import annotations
 
+import argparse
 import shlex
 import sys
 import time
 
-from shprobe.grid import ProbeLayout
+from shprobe._arrays import resolve_device
+from shprobe.adaptive import PlacementOptions
+from shprobe.errors import InvalidArgumentError, VolumeFormatError
+from shprobe.scene import Scene
+from shprobe.scenes import resolve
+from shprobe.validation import ValidateSettings, ValidationResult, full_run_figures, validate, write_report
+from shprobe.validation.settings import LAYOUTS
+from shprobe.volume import ProbeVolume
+
+#: Flags that set the bake, which ``--volume`` replaces (as parsed-argument names).
+BAKE_ARGS = ("spacing", "rays", "order", "bounces", "layout", "probe_budget", "probe_density", "max_spacing",
+             "min_spacing", "seams")
+#: Flags of the adaptive layout's placement, as parsed-argument names (``--seams`` aside).
+PLACEMENT_ARGS = ("probe_budget", "probe_density", "max_spacing", "min_spacing")
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "validate",
         help="validate a probe volume against the Embree reference (metrics, report)",
@@ -31,7 +45,7 @@ def register(subparsers) -> None:
     bake.add_argument("--rays", type=int, metavar="N", help="rays per probe (default 1024)")
     bake.add_argument("--order", type=int, metavar="L", help="SH order (default 2)")
     bake.add_argument("--bounces", type=int, metavar="B", help="diffuse bounces of the bakes (default 16)")
-    bake.add_argument("--layout", choices=["adaptive"] + [m.value for m in ProbeLayout], default=None,
+    bake.add_argument("--layout", choices=LAYOUTS, default=None,
                       help="adaptive octree (the default without --spacing, as `shprobe bake`; the uniform default "
                       "grid is baked beside it for comparison), or a uniform grid: walls (the default with "
                       "--spacing) or centres")
@@ -60,11 +74,51 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _positive(name: str, value) -> None:
-    from shprobe.errors import InvalidArgumentError
-
+def _positive(name: str, value: int | None) -> None:
     if value is not None and value < 1:
         raise InvalidArgumentError(name, f"must be a positive integer, got {value}")
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse bad sizes and bake flags given with ``--volume``, before any work."""
+    _positive("--points", args.points)
+    _positive("--spp", args.spp)
+    _positive("--rays", args.rays)
+    if args.spacing is not None and not args.spacing > 0.0:
+        raise InvalidArgumentError("--spacing", f"must be a positive number of metres, got {args.spacing}")
+    if args.order is not None and args.order < 0:
+        raise InvalidArgumentError("--order", f"must be a non-negative integer, got {args.order}")
+    if args.bounces is not None and args.bounces < 0:
+        raise InvalidArgumentError("--bounces", f"must be a non-negative integer, got {args.bounces}")
+    if args.volume is not None:
+        given = [f"--{k.replace('_', '-')}" for k in BAKE_ARGS if getattr(args, k) is not None]
+        if given:
+            raise InvalidArgumentError(given[0], "sets the bake, which --volume replaces; give one or the other")
+
+
+def _check_volume_scene(args: argparse.Namespace, volume: ProbeVolume, scene: Scene) -> None:
+    """Refuse, naming the file, a ``--volume`` baked for another scene."""
+    if volume.scene_fingerprint and volume.scene_fingerprint != scene.fingerprint():
+        raise VolumeFormatError(
+            args.volume, f"was baked for another scene than {args.scene} (scene fingerprints differ); "
+            "validate it in the scene it was baked from")
+
+
+def _settings(args: argparse.Namespace) -> ValidateSettings:
+    """The :class:`ValidateSettings` of the flags (``--quick``: its small sizes)."""
+    overrides = {"seed": args.seed, "fit": bool(args.fit)}
+    for key in ("points", "spp", "spacing", "rays", "order", "bounces", "layout"):
+        if getattr(args, key) is not None:
+            overrides[key] = getattr(args, key)
+    placement = {k: getattr(args, k) for k in PLACEMENT_ARGS if getattr(args, k) is not None}
+    if args.seams:
+        placement["seamless"] = False
+    if placement:
+        if args.layout not in (None, "adaptive") or args.spacing is not None:
+            name = next(iter(placement)).replace("_", "-").replace("seamless", "seams")
+            raise InvalidArgumentError(f"--{name}", "applies to the adaptive layout")
+        overrides["placement"] = PlacementOptions(**placement)
+    return ValidateSettings.quick(**overrides) if args.quick else ValidateSettings(**overrides)
 
 
 def _print_fit(f: dict) -> None:
@@ -78,10 +132,8 @@ def _print_fit(f: dict) -> None:
               f"mean {u.mean:.1%} -> {g.mean:.1%} ({u.count} points)")
 
 
-def _print_smoke(result, scene: str) -> None:
+def _print_smoke(result: ValidationResult, scene: str) -> None:
     """A ``--quick`` run's verdict: it shows that every stage runs; the figures to expect come from a full run."""
-    from shprobe.validate import full_run_figures
-
     pts = result.points
     print(f"smoke run (--quick: {pts['total']} points, {pts['spp']} paths each, small bakes): every stage ran; its "
           "figures carry the noise shown above and are not checked against the targets")
@@ -92,74 +144,19 @@ def _print_smoke(result, scene: str) -> None:
     print(f"for figures to quote: shprobe validate {scene} --report DIR (full sizes, minutes on a CPU)")
 
 
-def run(args) -> int:
-    from shprobe._arrays import resolve_device
-    from shprobe.errors import InvalidArgumentError
-    from shprobe.scenes import resolve
-    from shprobe.validate import ValidateSettings, validate
+def _print_baseline(result: ValidationResult) -> None:
+    """The adaptive volume against the uniform default grid at the same points."""
+    b = result.baseline
+    r = b["median_ratio"]
+    ratio = "" if r is None else (f": {r:.2f}x lower" if r >= 1.0 else f": {1.0 / r:.2f}x higher")
+    print(f"against the uniform default grid ({b['probe_count']} probes): median {b['uniform']['all'].median:.1%}, "
+          f"this volume ({result.volume['probe_count']} probes, {b['probe_ratio']:.2f}x) "
+          f"{b['volume']['all'].median:.1%}{ratio}")
+    if "leak" in b["uniform"]:
+        print(f"  leak into the dark rooms: uniform {b['uniform']['leak']:.2%}, this volume {b['volume']['leak']:.2%}")
 
-    _positive("--points", args.points)
-    _positive("--spp", args.spp)
-    _positive("--rays", args.rays)
-    if args.spacing is not None and not args.spacing > 0.0:
-        raise InvalidArgumentError("--spacing", f"must be a positive number of metres, got {args.spacing}")
-    if args.order is not None and args.order < 0:
-        raise InvalidArgumentError("--order", f"must be a non-negative integer, got {args.order}")
-    if args.bounces is not None and args.bounces < 0:
-        raise InvalidArgumentError("--bounces", f"must be a non-negative integer, got {args.bounces}")
-    if args.volume is not None:
-        given = [f"--{k.replace('_', '-')}" for k in ("spacing", "rays", "order", "bounces", "layout", "probe_budget",
-                                                       "probe_density", "max_spacing", "min_spacing", "seams")
-                 if getattr(args, k) is not None]
-        if given:
-            raise InvalidArgumentError(given[0], "sets the bake, which --volume replaces; give one or the other")
-    device = resolve_device(args.device)
 
-    volume = None
-    if args.volume is not None:
-        from shprobe.volume import ProbeVolume
-
-        volume = ProbeVolume.load(args.volume)  # a missing or foreign file fails here, naming it
-    scene = resolve(args.scene)
-    if volume is not None and volume.scene_fingerprint and volume.scene_fingerprint != scene.fingerprint():
-        from shprobe.errors import VolumeFormatError
-
-        raise VolumeFormatError(
-            args.volume, f"was baked for another scene than {args.scene} (scene fingerprints differ); "
-            "validate it in the scene it was baked from")
-
-    overrides = {"seed": args.seed, "fit": bool(args.fit)}
-    for key, value in (("points", args.points), ("spp", args.spp), ("spacing", args.spacing), ("rays", args.rays),
-                       ("order", args.order), ("bounces", args.bounces), ("layout", args.layout)):
-        if value is not None:
-            overrides[key] = value
-    placement = {k: getattr(args, k) for k in ("probe_budget", "probe_density", "max_spacing", "min_spacing")
-                 if getattr(args, k) is not None}
-    if args.seams:
-        placement["seamless"] = False
-    if placement:
-        from shprobe.adaptive import PlacementOptions
-
-        if args.layout not in (None, "adaptive") or args.spacing is not None:
-            name = next(iter(placement)).replace("_", "-").replace("seamless", "seams")
-            raise InvalidArgumentError(f"--{name}", "applies to the adaptive layout")
-        overrides["placement"] = PlacementOptions(**placement)
-    settings = ValidateSettings.quick(**overrides) if args.quick else ValidateSettings(**overrides)
-
-    t0 = time.perf_counter()
-
-    def progress(stage: str) -> None:
-        if not args.no_progress:
-            print(f"[{time.perf_counter() - t0:6.1f} s] {stage}", file=sys.stderr, flush=True)
-
-    result = validate(scene, volume=volume, settings=settings, device=device, progress=progress)
-    if args.report:
-        from shprobe.report import write_report
-
-        progress("report")
-        command = "shprobe " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["validate"] else None
-        write_report(result, args.report, command=command)
-
+def _print_summary(result: ValidationResult, args: argparse.Namespace) -> None:
     lum = result.irradiance.luminance
     print(f"{result.scene}: {result.points['total']} points, irradiance relative error median {lum.median:.1%}, "
           f"p95 {lum.p95:.1%}, mean {lum.mean:.1%}, bias {lum.bias:+.1%} "
@@ -167,14 +164,7 @@ def run(args) -> int:
     if result.leak is not None:
         print(f"leak into the dark room: {result.leak['leak']:.2%} of the lit room's irradiance")
     if result.baseline is not None:
-        b = result.baseline
-        r = b["median_ratio"]
-        ratio = "" if r is None else (f": {r:.2f}x lower" if r >= 1.0 else f": {1.0 / r:.2f}x higher")
-        print(f"against the uniform default grid ({b['probe_count']} probes): median {b['uniform']['all'].median:.1%}, "
-              f"this volume ({result.volume['probe_count']} probes, {b['probe_ratio']:.2f}x) "
-              f"{b['volume']['all'].median:.1%}{ratio}")
-        if "leak" in b["uniform"]:
-            print(f"  leak into the dark rooms: uniform {b['uniform']['leak']:.2%}, this volume {b['volume']['leak']:.2%}")
+        _print_baseline(result)
     if result.fit is not None:
         _print_fit(result.fit)
     if args.quick:
@@ -185,6 +175,30 @@ def run(args) -> int:
             print(f"  {c.name}: {c.value:.1%} (limit {c.limit:.0%}) {status}")
     if args.report:
         print(f"report: {args.report}/report.md")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_args(args)
+    device = resolve_device(args.device)
+    # a missing or foreign volume file fails here, naming it
+    volume = None if args.volume is None else ProbeVolume.load(args.volume)
+    scene = resolve(args.scene)
+    if volume is not None:
+        _check_volume_scene(args, volume, scene)
+    settings = _settings(args)
+
+    t0 = time.perf_counter()
+
+    def progress(stage: str) -> None:
+        if not args.no_progress:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {stage}", file=sys.stderr, flush=True)
+
+    result = validate(scene, volume=volume, settings=settings, device=device, progress=progress)
+    if args.report:
+        progress("report")
+        command = "shprobe " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["validate"] else None
+        write_report(result, args.report, command=command)
+    _print_summary(result, args)
     for f in result.failures:
         print(f"shprobe validate: error: the {f['study']} study failed: {f['error']}", file=sys.stderr)
     if result.failures:

@@ -53,7 +53,8 @@ _WRITERS = {
 }
 
 
-def export(volume, path: str | os.PathLike, format, options: ExportOptions | None = None) -> list[Path]:
+def export(volume: ProbeVolume | str | os.PathLike, path: str | os.PathLike, format: ExportFormat | str,
+           options: ExportOptions | None = None) -> list[Path]:
     """Write ``volume`` (a :class:`~shprobe.volume.ProbeVolume` or a volume file) to ``path`` in ``format``
     (an :class:`ExportFormat` or its name); returns the files written, ``path`` first."""
     fmt = as_enum(ExportFormat, format, "format")

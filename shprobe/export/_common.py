@@ -6,11 +6,13 @@ from __future__ import annotations
 import contextlib
 import enum
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import __version__, sh
 from .._arrays import as_enum
@@ -153,7 +155,7 @@ def _blend(grid, coefficients: np.ndarray, points: np.ndarray) -> np.ndarray:
     return out
 
 
-def coefficients_at(volume: ProbeVolume, points) -> np.ndarray:
+def coefficients_at(volume: ProbeVolume, points: ArrayLike) -> np.ndarray:
     """``[N, K, 3]`` world-axis coefficients blended trilinearly at world ``points [N, 3]`` (metres)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return _blend(volume.grid, world_coefficients(volume), p)
@@ -236,7 +238,7 @@ def source_header(volume: ProbeVolume, resampled: bool = False) -> dict:
 # --------------------------------------------------------------------------- files
 
 
-def read_json_document(path) -> dict:
+def read_json_document(path: str | os.PathLike) -> dict:
     """The JSON object in ``path``; :class:`ShprobeFileError` naming it when it is missing or not JSON."""
     p = Path(path)
     if not p.is_file():

@@ -4,6 +4,7 @@ Godot ``LightmapGIData`` and Unity light probes (each format's source is cited w
 from __future__ import annotations
 
 import math
+import os
 import uuid
 from pathlib import Path
 
@@ -71,7 +72,7 @@ def write_threejs(volume: ProbeVolume, path: Path, options: ExportOptions) -> li
     return write_files([(path, json_writer({"metadata": THREEJS_METADATA, "object": obj}))])
 
 
-def import_threejs(path) -> ImportedProbes:
+def import_threejs(path: str | os.PathLike) -> ImportedProbes:
     """The ``LightProbe`` objects of a three.js JSON file (any nesting of groups; each probe's world
     matrix is the product of its ancestors'), their ``sh`` times ``intensity`` as three.js's renderer
     sums them (``WebGLLights``), in shprobe's convention."""

@@ -6,6 +6,7 @@ except for DDGI, whose visibility maps belong to the probes themselves."""
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -75,7 +76,7 @@ def _read_texture(path: Path, encoding: TextureEncoding, shape: tuple[int, int, 
     return img.reshape(nz, ny, nx, 3).astype(np.float64)
 
 
-def import_texture3d(path) -> ImportedProbes:
+def import_texture3d(path: str | os.PathLike) -> ImportedProbes:
     """The probes of a :data:`TEXTURE3D_FORMAT` sidecar and its textures, with their lattice."""
     p = Path(path)
     doc = read_json_document(p)

@@ -13,18 +13,20 @@ Everything is seeded.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
-from .. import reference
-from ..adaptive import AdaptiveGrid
-from ..errors import InvalidArgumentError
-from ..scene import Scene
-from ..scenes import resolve
-from ..sh import fibonacci_sphere
-from ..volume import ProbeVolume
+from . import reference
+from .adaptive import AdaptiveGrid
+from .errors import InvalidArgumentError
+from .scene import Scene
+from .scenes import resolve
+from .sh import fibonacci_sphere
+from .volume import ProbeVolume
 
 __all__ = ["QueryPoints", "SamplePoints", "query_points", "sample_points", "nearest_surface_distance",
            "INSIDE_TEST_RAYS", "INSIDE_THRESHOLD", "DISTANCE_RAYS"]
@@ -43,13 +45,6 @@ def _check_positive_int(name: str, value) -> int:
     if value < 1:
         raise InvalidArgumentError(name, f"must be a positive integer, got {value}")
     return int(value)
-
-
-
-
-
-def _prepared(scene):
-    return reference.prepare(scene)
 
 
 def _first_hits(prepared, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,7 +68,8 @@ def _sphere_dirs(count: int, rng: np.random.Generator) -> np.ndarray:
     return np.asarray(fibonacci_sphere(count), dtype=np.float64) @ q.T
 
 
-def _inside_fraction(prepared, points: np.ndarray, rng: np.random.Generator, rays: int = INSIDE_TEST_RAYS) -> np.ndarray:
+def _inside_fraction(prepared, points: np.ndarray, rng: np.random.Generator,
+                     rays: int = INSIDE_TEST_RAYS) -> np.ndarray:
     """Share ``[N]`` of ``rays`` rays from each point whose first hit is a back face."""
     if points.shape[0] == 0:
         return np.zeros(0)
@@ -87,7 +83,8 @@ def _inside_fraction(prepared, points: np.ndarray, rng: np.random.Generator, ray
     return back.reshape(-1, rays).mean(axis=1)
 
 
-def nearest_surface_distance(prepared, points, *, rays: int = DISTANCE_RAYS, seed: int = 0) -> np.ndarray:
+def nearest_surface_distance(prepared: reference.PreparedScene, points: ArrayLike, *, rays: int = DISTANCE_RAYS,
+                             seed: int = 0) -> np.ndarray:
     """Distance ``[N]`` from each point to the nearest surface, estimated as the shortest of ``rays``
     ray hits (an upper bound within ``1/cos`` of the angular gap between the rays; inf where all miss)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -134,13 +131,106 @@ class QueryPoints:
     def count(self) -> int:
         return int(self.points.shape[0])
 
-    def subset(self, mask) -> "QueryPoints":
+    def subset(self, mask: np.ndarray) -> "QueryPoints":
         return QueryPoints(self.points[mask], self.normals[mask], self.on_surface[mask], self.surface_distance[mask])
 
 
-def query_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.25, surface_offset: float = 1e-3,
-                  volume: ProbeVolume | None = None, probe_clearance: float = 0.1, bounds=None,
-                  prepared=None) -> QueryPoints:
+@dataclass
+class _Sampler:
+    """Draws candidate points of one scene and keeps those clear of geometry and probes (:func:`query_points`)."""
+
+    prepared: reference.PreparedScene
+    rng: np.random.Generator
+    seed: int
+    lo: np.ndarray
+    """``[3]`` lowest corner of the box points may lie in, metres."""
+    hi: np.ndarray
+    offset: float
+    """Metres surface points sit off their surface (and the slack of the box test)."""
+    volume: ProbeVolume | None
+    clearance: float
+    """Metres a point keeps from every probe of ``volume`` (0: none)."""
+    free_clearance: float
+    """Metres a free-space point keeps from every surface."""
+    tri_pos: np.ndarray
+    """``[T, 3, 3]`` triangle corners."""
+    tri_normals: np.ndarray
+    weight: np.ndarray
+    """``[T]`` the triangles' chance to hold a surface point (area; 0 for emitters and outside the box)."""
+
+    def keep(self, p: np.ndarray, free: bool) -> np.ndarray:
+        """Which of the candidates ``p`` ``[M, 3]`` are inside the box, clear of probes and outside geometry."""
+        ok = np.all((p >= self.lo - self.offset) & (p <= self.hi + self.offset), axis=1)
+        if self.clearance > 0.0 and ok.any():
+            ok[ok] = _nearest_probe_distance(self.volume, p[ok]) >= self.clearance
+        if ok.any():
+            ok[ok] = _inside_fraction(self.prepared, p[ok], self.rng) <= INSIDE_THRESHOLD
+        if free and ok.any():
+            ok[ok] = nearest_surface_distance(self.prepared, p[ok], seed=self.seed + 1) >= self.free_clearance
+        return ok
+
+    def candidates(self, m: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
+        """``m`` candidate points and normals ``[m, 3]``: area-weighted on surfaces, or uniform in the box."""
+        rng = self.rng
+        if kind == "surface":
+            t = rng.choice(self.weight.size, size=m, p=self.weight / self.weight.sum())
+            u = rng.uniform(size=(m, 2))
+            su = np.sqrt(u[:, 0])
+            b0, b1 = 1.0 - su, su * (1.0 - u[:, 1])
+            v = self.tri_pos[t]
+            nn = self.tri_normals[t]
+            p = b0[:, None] * v[:, 0] + b1[:, None] * v[:, 1] + (1.0 - b0 - b1)[:, None] * v[:, 2] + self.offset * nn
+            return p, nn
+        p = self.lo + (self.hi - self.lo) * rng.uniform(size=(m, 3))
+        nn = rng.normal(size=(m, 3))
+        nn /= np.linalg.norm(nn, axis=1, keepdims=True)
+        return p, nn
+
+    def draw(self, n: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` kept points and normals ``[n, 3]`` of ``kind`` (``"surface"`` or ``"free"``)."""
+        pts, nrm, have = [], [], 0
+        for _ in range(64):
+            if have >= n:
+                break
+            p, nn = self.candidates(max(64, 2 * (n - have)), kind)
+            ok = self.keep(p, kind == "free")
+            pts.append(p[ok])
+            nrm.append(nn[ok])
+            have += int(ok.sum())
+        if have < n:
+            raise InvalidArgumentError("points", f"found only {have} of {n} {kind} points clear of geometry and probes")
+        return np.concatenate(pts)[:n], np.concatenate(nrm)[:n]
+
+
+def _sampler(scene, *, seed: int, surface_offset: float, volume: ProbeVolume | None, probe_clearance: float, bounds,
+             prepared) -> _Sampler:
+    rng = np.random.default_rng(seed)
+    prepared = prepared if prepared is not None else reference.prepare(scene)
+    s_lo, s_hi = scene.bounds
+    lo, hi = (s_lo, s_hi) if bounds is None else (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
+    diag = float(np.linalg.norm(s_hi - s_lo))
+    offset = float(surface_offset) * diag
+    clearance = 0.0 if volume is None else float(probe_clearance) * float(np.min(volume.grid.spacing))
+    tri_pos = scene.positions.astype(np.float64)[scene.indices]  # [T, 3, 3]
+    area = 0.5 * np.linalg.norm(np.cross(tri_pos[:, 1] - tri_pos[:, 0], tri_pos[:, 2] - tri_pos[:, 0]), axis=1)
+    emissive = np.any(scene.triangle_emission > 0.0, axis=1)
+    # emitters are skipped (their light is the emission, not the probes'), unless nothing else exists
+    weight = np.where(emissive, 0.0, area) if not emissive.all() else area.copy()
+    if bounds is not None:
+        cent = tri_pos.mean(axis=1)
+        weight = np.where(np.all((cent >= lo) & (cent <= hi), axis=1), weight, 0.0)
+    # Free points keep clear of surfaces: the reference moves ray origins along the normal by its own
+    # offset, which would carry a point closer than that through the wall it faces.
+    extent = max(diag, float(np.abs(np.concatenate([s_lo, s_hi])).max()))
+    free_clearance = max(offset, 10.0 * reference.OFFSET_SCALE * extent)
+    return _Sampler(prepared, rng, seed, lo, hi, offset, volume, clearance, free_clearance, tri_pos,
+                    scene.triangle_normals, weight)
+
+
+def query_points(scene: Scene, count: int, *, seed: int = 0, free_fraction: float = 0.25, surface_offset: float = 1e-3,
+                  volume: ProbeVolume | None = None, probe_clearance: float = 0.1,
+                  bounds: tuple[ArrayLike, ArrayLike] | None = None,
+                  prepared: reference.PreparedScene | None = None) -> QueryPoints:
     """``count`` seeded query points of ``scene`` (see the module docstring).
 
     ``free_fraction`` of them in free space (uniform in ``bounds``, default the scene's, with
@@ -155,82 +245,24 @@ def query_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.2
                         ("probe_clearance", probe_clearance)):
         if not (isinstance(value, (int, float, np.floating)) and 0.0 <= float(value) <= 1.0):
             raise InvalidArgumentError(name, f"must be a number in [0, 1], got {value!r}")
-    rng = np.random.default_rng(seed)
-    prepared = prepared if prepared is not None else _prepared(scene)
-    s_lo, s_hi = scene.bounds
-    lo, hi = (s_lo, s_hi) if bounds is None else (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
-    diag = float(np.linalg.norm(s_hi - s_lo))
-    offset = float(surface_offset) * diag
-    clearance = 0.0 if volume is None else float(probe_clearance) * float(np.min(volume.grid.spacing))
+    sampler = _sampler(scene, seed=seed, surface_offset=surface_offset, volume=volume, probe_clearance=probe_clearance,
+                       bounds=bounds, prepared=prepared)
     n_free = int(round(count * float(free_fraction)))
     n_surf = count - n_free
-
-    tri_pos = scene.positions.astype(np.float64)[scene.indices]  # [T, 3, 3]
-    area = 0.5 * np.linalg.norm(np.cross(tri_pos[:, 1] - tri_pos[:, 0], tri_pos[:, 2] - tri_pos[:, 0]), axis=1)
-    emissive = np.any(scene.triangle_emission > 0.0, axis=1)
-    # emitters are skipped (their light is the emission, not the probes'), unless nothing else exists
-    weight = np.where(emissive, 0.0, area) if not emissive.all() else area.copy()
-    if bounds is not None:
-        cent = tri_pos.mean(axis=1)
-        weight = np.where(np.all((cent >= lo) & (cent <= hi), axis=1), weight, 0.0)
-    tri_normals = scene.triangle_normals
-
-    # Free points keep clear of surfaces: the reference moves ray origins along the normal by its own
-    # offset, which would carry a point closer than that through the wall it faces.
-    free_clearance = max(offset, 10.0 * reference.OFFSET_SCALE * max(diag, float(np.abs(np.concatenate([s_lo, s_hi])).max())))
-
-    def keep(p: np.ndarray, free: bool) -> np.ndarray:
-        ok = np.all((p >= lo - offset) & (p <= hi + offset), axis=1)
-        if clearance > 0.0 and ok.any():
-            ok[ok] = _nearest_probe_distance(volume, p[ok]) >= clearance
-        if ok.any():
-            ok[ok] = _inside_fraction(prepared, p[ok], rng) <= INSIDE_THRESHOLD
-        if free and ok.any():
-            ok[ok] = nearest_surface_distance(prepared, p[ok], seed=seed + 1) >= free_clearance
-        return ok
-
-    def draw(n: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
-        pts, nrm, have = [], [], 0
-        for _ in range(64):
-            if have >= n:
-                break
-            m = max(64, 2 * (n - have))
-            if kind == "surface":
-                t = rng.choice(weight.size, size=m, p=weight / weight.sum())
-                u = rng.uniform(size=(m, 2))
-                su = np.sqrt(u[:, 0])
-                b0, b1 = 1.0 - su, su * (1.0 - u[:, 1])
-                v = tri_pos[t]
-                nn = tri_normals[t]
-                p = b0[:, None] * v[:, 0] + b1[:, None] * v[:, 1] + (1.0 - b0 - b1)[:, None] * v[:, 2] + offset * nn
-            else:
-                p = lo + (hi - lo) * rng.uniform(size=(m, 3))
-                nn = rng.normal(size=(m, 3))
-                nn /= np.linalg.norm(nn, axis=1, keepdims=True)
-            ok = keep(p, kind == "free")
-            pts.append(p[ok])
-            nrm.append(nn[ok])
-            have += int(ok.sum())
-        if have < n:
-            raise InvalidArgumentError("points", f"found only {have} of {n} {kind} points clear of geometry and probes")
-        return np.concatenate(pts)[:n], np.concatenate(nrm)[:n]
-
     parts = []
     if n_surf:
-        if not weight.sum() > 0.0:
+        if not sampler.weight.sum() > 0.0:
             raise InvalidArgumentError("scene", "has no surface inside the bounds to place query points on")
-        parts.append(draw(n_surf, "surface") + (np.ones(n_surf, bool),))
+        parts.append(sampler.draw(n_surf, "surface") + (np.ones(n_surf, bool),))
     if n_free:
-        parts.append(draw(n_free, "free") + (np.zeros(n_free, bool),))
+        parts.append(sampler.draw(n_free, "free") + (np.zeros(n_free, bool),))
     points = np.concatenate([p[0] for p in parts])
     normals = np.concatenate([p[1] for p in parts])
     on_surface = np.concatenate([p[2] for p in parts])
-    dist = np.full(points.shape[0], offset)
+    dist = np.full(points.shape[0], sampler.offset)
     if (~on_surface).any():
-        dist[~on_surface] = nearest_surface_distance(prepared, points[~on_surface], seed=seed + 1)
+        dist[~on_surface] = nearest_surface_distance(sampler.prepared, points[~on_surface], seed=seed + 1)
     return QueryPoints(points, normals, on_surface, dist)
-
-
 
 
 @dataclass(frozen=True)
@@ -256,8 +288,9 @@ class SamplePoints:
         return self.count
 
 
-def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.25,
-                  surface_offset: float = 1e-3, volume=None, probe_clearance: float = 0.1) -> SamplePoints:
+def sample_points(scene: Scene | str | os.PathLike, count: int, *, seed: int = 0, free_fraction: float = 0.25,
+                  surface_offset: float = 1e-3, volume: ProbeVolume | None = None,
+                  probe_clearance: float = 0.1) -> SamplePoints:
     """``count`` seeded points of ``scene`` with normals: where to query, shade or validate a volume.
 
     ``scene``: a :class:`~shprobe.scene.Scene` or a built-in scene name or scene file.
@@ -268,7 +301,7 @@ def sample_points(scene, count: int, *, seed: int = 0, free_fraction: float = 0.
     :class:`~shprobe.volume.ProbeVolume`), points within ``probe_clearance`` x its smallest
     spacing of a probe are redrawn too, so no point sits where the volume stores its data.
     The same arguments give the same points (``seed``). These are the points
-    :func:`shprobe.validate` measures at. Raises
+    :func:`shprobe.validation.validate` measures at. Raises
     :class:`~shprobe.errors.InvalidArgumentError` for a bad argument and when the scene leaves
     too little room for ``count`` points.
     """
