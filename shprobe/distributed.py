@@ -8,9 +8,10 @@ How work is spread
 ------------------
 A bake's bricks, or a reference estimate's batches of sample chunks, become one task each
 (:func:`run_tasks`). The scene and what every task shares (the grid and settings, or the query
-points and options) are scattered to every worker once per call; a worker builds what it traces
-with, a Warp BVH or an Embree scene, once per scene and keeps it for later tasks and calls in a
-small cache keyed by the scene's fingerprint (:class:`WorkerContext.cached`). Each task runs
+points and options) are scattered to every worker: the scene once per client (kept for later
+calls), the rest once per call. A worker builds what it traces with, a Warp BVH or an Embree
+scene, once per scene and keeps it for later tasks and calls in a small cache keyed by the
+scene's fingerprint (:class:`WorkerContext.cached`). Each task runs
 the same per-brick or per-chunk code as a single-process call and keys its random numbers by
 probe or sample index, and the client assembles results by index (a reference's chunks in
 their fixed order), so the result does not depend on the number of workers, on which worker
@@ -33,24 +34,29 @@ divided among its workers.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import logging
 import os
 import re
 import threading
 import time
 import uuid
+import weakref
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any, Callable, Iterator, Sequence
 
+from ._arrays import DeviceLike
 from .errors import InvalidArgumentError, ShprobeError
 
-try:  # the optional extra: shprobe works without it, and says how to get it when asked for a cluster
-    import dask
-    import distributed as _dd
-except ImportError:  # pragma: no cover - exercised by a test that hides the package
-    dask = _dd = None
+#: A ``dask.distributed.Client`` (the optional extra, so not imported for the annotation).
+Client = Any
+
+#: ``dask.distributed``, imported on first use: the optional extra, whose import costs about a
+#: third of a second, so ``import shprobe`` does without it until a cluster is asked for.
+_dd = None
 
 __all__ = ["DistributedUnavailableError", "ClusterError", "WorkerContext", "connect", "local_cluster",
            "check_client", "device_names", "assign_devices", "task_target", "run_tasks", "workers_text"]
@@ -77,14 +83,20 @@ class ClusterError(ShprobeError):
     kept killing its workers, or bad input found on a worker."""
 
 
-def require():
+def require() -> ModuleType:
     """The ``distributed`` package, or :class:`DistributedUnavailableError` saying how to install it."""
+    global _dd
     if _dd is None:
-        raise DistributedUnavailableError(f"running on a Dask cluster needs dask.distributed: {INSTALL_HINT}")
+        try:
+            importlib.import_module("dask")
+            _dd = importlib.import_module("distributed")
+        except ImportError:
+            raise DistributedUnavailableError(
+                f"running on a Dask cluster needs dask.distributed: {INSTALL_HINT}") from None
     return _dd
 
 
-def check_client(client):
+def check_client(client: Client) -> Client:
     """``client`` when it is a ``distributed.Client``; else :class:`InvalidArgumentError`."""
     dd = require()
     if not isinstance(client, dd.Client):
@@ -101,9 +113,12 @@ def check_client(client):
 #: chunks took about 1.7x the CPU time in a worker that they took in the client (Cornell box, one thread each).
 #: :func:`local_cluster`'s workers keep glibc's default.
 _NANNY_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
+#: What :func:`local_cluster`'s workers start with: glibc's own trim threshold (None: not set at all),
+#: and no statistical profiler, which samples every task thread's stack every 10 ms.
+_LOCAL_CONFIG = {_NANNY_TRIM: None, "distributed.worker.profile.enabled": False}
 
 
-def local_cluster(workers: int, *, threads: int | None = None, quiet: bool = True):
+def local_cluster(workers: int, *, threads: int | None = None, quiet: bool = True) -> Any:
     """A ``distributed.LocalCluster`` of ``workers`` processes, each with a nanny (which restarts
     a worker that dies, in the same environment) and one task thread.
 
@@ -115,14 +130,15 @@ def local_cluster(workers: int, *, threads: int | None = None, quiet: bool = Tru
     dd = require()
     workers = _positive_int("workers", workers)
     per_worker = _positive_int("threads", threads) if threads is not None else max(1, (os.cpu_count() or 1) // workers)
-    with dask.config.set({_NANNY_TRIM: None}):  # None: not set at all
+    with importlib.import_module("dask.config").set(_LOCAL_CONFIG):
         return dd.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR if quiet else logging.WARNING,
                                env={"SHPROBE_THREADS": str(per_worker)})
 
 
 @contextlib.contextmanager
-def connect(*, workers: int | None = None, scheduler: str | None = None, threads: int | None = None) -> Iterator[Any]:
+def connect(*, workers: int | None = None, scheduler: str | None = None,
+            threads: int | None = None) -> Iterator[Client]:
     """A ``distributed.Client``, closed on exit: of the scheduler at ``scheduler`` (``tcp://host:8786``),
     or of a new :func:`local_cluster` of ``workers`` processes (shut down on exit)."""
     dd = require()
@@ -154,23 +170,20 @@ def _positive_int(name: str, value) -> int:
     return int(value)
 
 
-def _worker_name(dask_worker) -> str:
-    return str(dask_worker.name)
-
-
-def _workers(client) -> dict[str, tuple[str, int]]:
-    """``{address: (name, task threads)}`` of the cluster's workers, waiting a while for one to join."""
-    if not client.nthreads():
+def _workers(client: Client) -> dict[str, tuple[str, int]]:
+    """``{address: (name, task threads)}`` of the cluster's workers (one question to the scheduler),
+    waiting a while for one to join."""
+    workers = client.scheduler_info(n_workers=-1).get("workers", {})
+    if not workers:
         try:
             client.wait_for_workers(1, timeout=WORKER_WAIT_S)
         except (TimeoutError, OSError):
             raise ClusterError(f"no worker joined the Dask cluster within {WORKER_WAIT_S:.0f} s") from None
-    threads = client.nthreads()
-    names = client.run(_worker_name, on_error="ignore")  # a worker leaving just now is skipped
-    return {a: (names[a], int(n)) for a, n in threads.items() if a in names}
+        workers = client.scheduler_info(n_workers=-1).get("workers", {})
+    return {a: (str(w.get("name", a)), int(w.get("nthreads", 1))) for a, w in workers.items()}
 
 
-def task_target(client, *, cuda: bool = False) -> int:
+def task_target(client: Client, *, cuda: bool = False) -> int:
     """How many tasks to cut a job into on ``client``'s cluster: :data:`TASKS_PER_WORKER_THREAD` per
     worker thread (CPU), :data:`TASKS_PER_GPU_WORKER` per worker (``cuda``)."""
     workers = _workers(check_client(client))
@@ -183,7 +196,7 @@ def task_target(client, *, cuda: bool = False) -> int:
 # devices
 
 
-def device_names(device, devices: Sequence | None) -> list[str]:
+def device_names(device: DeviceLike, devices: Sequence[DeviceLike] | None) -> list[str]:
     """The Warp device names of a cluster call: ``devices`` (one per worker, see :func:`assign_devices`)
     or, when None, ``device`` for every worker. Checked by form only (the devices are the workers')."""
     given = devices is not None
@@ -290,7 +303,26 @@ def _run_task(scene, job: _Job, *args) -> tuple[Any, dict]:
 # the client side
 
 
-def run_tasks(client, scene, fingerprint: str, work: Callable, payload, task_args: Sequence[tuple],
+#: Per client: the scenes scattered to its workers, by fingerprint (most recently used last).
+_SCATTERED: "weakref.WeakKeyDictionary[Any, OrderedDict[str, Any]]" = weakref.WeakKeyDictionary()
+
+
+def _scattered_scene(client: Client, scene: Any, fingerprint: str) -> Any:
+    """The future of ``scene`` on every worker of ``client``'s cluster, scattered once per scene and kept
+    for later calls (the last :data:`CACHED_SCENES`), so a call sends only what it does not share with
+    the last ones. A future the cluster lost (every worker holding it died) is scattered again."""
+    scenes = _SCATTERED.setdefault(client, OrderedDict())
+    future = scenes.get(fingerprint)
+    if future is None or future.status != "finished":
+        future = client.scatter(scene, broadcast=True, hash=False)
+        scenes[fingerprint] = future
+    scenes.move_to_end(fingerprint)
+    while len(scenes) > CACHED_SCENES:
+        scenes.popitem(last=False)  # dropping the future lets the cluster forget the scene
+    return future
+
+
+def run_tasks(client: Client, scene: Any, fingerprint: str, work: Callable, payload: Any, task_args: Sequence[tuple],
               on_result: Callable[[int, Any], None], *, devices: Sequence[str]) -> list[dict]:
     """Run ``work(scene, context, payload, *task_args[i])`` for every ``i`` on ``client``'s cluster.
 
@@ -304,7 +336,8 @@ def run_tasks(client, scene, fingerprint: str, work: Callable, payload, task_arg
     check_client(client)
     workers = _workers(client)
     job = _Job(work, payload, fingerprint, tuple(devices), assign_devices([n for n, _ in workers.values()], devices))
-    scene_future, job_future = client.scatter([scene, job], broadcast=True, hash=False)
+    scene_future = _scattered_scene(client, scene, fingerprint)
+    job_future = client.scatter(job, broadcast=True, hash=False)
     label = re.sub(r"\W+", "", getattr(work, "__name__", "")) or "task"
     token = uuid.uuid4().hex[:12]
     futures = [client.submit(_run_task, scene_future, job_future, *args, key=f"shprobe-{label}-{token}-{i}")

@@ -15,8 +15,8 @@ import pytest
 
 dd = pytest.importorskip("distributed")
 
-from shprobe import (AdaptiveGrid, Camera, PlacementOptions, ProbeGrid, ProbeVolume, bake, cli,  # noqa: E402
-                     reference, scenes)
+from shprobe import (AdaptiveGrid, BakeRuntime, BakeSettings, Camera, PlacementOptions, ProbeGrid,  # noqa: E402
+                     ProbeVolume, bake, cli, reference, scenes)
 from shprobe import distributed as sd  # noqa: E402
 from shprobe.bake import BakeInterrupted  # noqa: E402
 from shprobe.errors import InvalidArgumentError  # noqa: E402
@@ -24,7 +24,7 @@ from shprobe.errors import InvalidArgumentError  # noqa: E402
 ARRAYS = ("coefficients", "standard_error", "sample_count", "state", "offsets", "backface_fraction", "visibility",
           "visibility_map")
 #: Relocation, dilation and the early stop are all part of what must agree.
-BAKE = dict(rays_per_probe=256, rays_per_pass=32, bounces=3, order=2, seed=7, target_error=0.02)
+BAKE = BakeSettings(rays_per_probe=256, rays_per_pass=32, bounces=3, order=2, seed=7, target_error=0.02)
 #: Most seconds a cluster call of the worker-kill test may take before the test fails instead of hanging.
 CALL_LIMIT_S = 120
 
@@ -58,7 +58,7 @@ def grid(cornell):
 
 @pytest.fixture(scope="module")
 def local_volume(cornell, grid):
-    return bake(cornell, grid, threads=1, **BAKE)
+    return bake(cornell, grid, BAKE, runtime=BakeRuntime(threads=1))
 
 
 # -- the bake --------------------------------------------------------------------------------
@@ -66,8 +66,8 @@ def local_volume(cornell, grid):
 
 def test_bake_on_two_workers_is_bitwise_identical(client, cornell, grid, local_volume):
     assert (local_volume.state != 0).any() and len(np.unique(local_volume.sample_count)) > 1
-    default = bake(cornell, grid, client=client, **BAKE)  # bricks sized for the cluster: 16 of 4 probes
-    small = bake(cornell, grid, client=client, brick_size=5, threads=2, **BAKE)
+    default = bake(cornell, grid, BAKE, runtime=BakeRuntime(client=client))  # cluster-sized bricks: 16 of 4 probes
+    small = bake(cornell, grid, BAKE, runtime=BakeRuntime(client=client, brick_size=5, threads=2))
     assert_identical(local_volume, default)
     assert_identical(local_volume, small)
     workers = set(client.nthreads())
@@ -82,23 +82,23 @@ def test_bake_on_two_workers_is_bitwise_identical(client, cornell, grid, local_v
 
 def test_adaptive_bake_on_the_cluster_is_bitwise_identical(client, cornell):
     grid = AdaptiveGrid.fit(cornell, PlacementOptions(max_spacing=0.3, probe_budget=150))
-    opts = dict(rays_per_probe=128, rays_per_pass=32, bounces=2, order=1, seed=3)
-    assert_identical(bake(cornell, grid, **opts), bake(cornell, grid, client=client, **opts))
+    opts = BakeSettings(rays_per_probe=128, rays_per_pass=32, bounces=2, order=1, seed=3)
+    assert_identical(bake(cornell, grid, opts), bake(cornell, grid, opts, runtime=BakeRuntime(client=client)))
 
 
 def test_checkpoints_resume_across_clusters(client, cornell, grid, local_volume, tmp_path):
     """Bricks written by a cluster bake resume in one process, and the other way round."""
     ck = tmp_path / "ck"
     with pytest.raises(BakeInterrupted):
-        bake(cornell, grid, client=client, checkpoint=ck, brick_size=6, stop_after_bricks=3, **BAKE)
+        bake(cornell, grid, BAKE, runtime=BakeRuntime(client=client, checkpoint=ck, brick_size=6, stop_after_bricks=3))
     assert len(list(ck.glob("brick_*.npz"))) == 3
-    resumed = bake(cornell, grid, checkpoint=ck, resume=True, brick_size=7, **BAKE)
+    resumed = bake(cornell, grid, BAKE, runtime=BakeRuntime(checkpoint=ck, resume=True, brick_size=7))
     assert resumed.metadata["resumed_probes"] == 18
     assert_identical(local_volume, resumed)
 
     with pytest.raises(BakeInterrupted):
-        bake(cornell, grid, checkpoint=ck, brick_size=9, stop_after_bricks=2, **BAKE)
-    resumed = bake(cornell, grid, client=client, checkpoint=ck, resume=True, **BAKE)
+        bake(cornell, grid, BAKE, runtime=BakeRuntime(checkpoint=ck, brick_size=9, stop_after_bricks=2))
+    resumed = bake(cornell, grid, BAKE, runtime=BakeRuntime(client=client, checkpoint=ck, resume=True))
     assert resumed.metadata["resumed_probes"] == 18
     assert sum(r["tasks"] for r in resumed.metadata["workers"]) > 0
     assert_identical(local_volume, resumed)
@@ -106,7 +106,7 @@ def test_checkpoints_resume_across_clusters(client, cornell, grid, local_volume,
 
 def test_progress_is_reported_after_every_brick(client, cornell, grid):
     seen = []
-    bake(cornell, grid, client=client, brick_size=8, progress=seen.append, **BAKE)
+    bake(cornell, grid, BAKE, runtime=BakeRuntime(client=client, brick_size=8, progress=seen.append))
     assert [p.bricks_done for p in seen] == list(range(1, 9))
     assert [p.probes_done for p in seen] == [8.0 * k for k in range(1, 9)]
     assert all(p.brick_count == 8 and p.probe_count == 64 for p in seen)
@@ -150,8 +150,8 @@ def test_each_worker_gets_its_device(client, cornell):
 
 def test_bake_with_one_device_per_worker(client, cornell, grid, device):
     """Each worker bakes on the device given to it, with the bits of a bake in this process there."""
-    here = bake(cornell, grid, device=device, **BAKE)
-    there = bake(cornell, grid, client=client, devices=[device, device], **BAKE)
+    here = bake(cornell, grid, BAKE, runtime=BakeRuntime(device=device))
+    there = bake(cornell, grid, BAKE, runtime=BakeRuntime(client=client, devices=[device, device]))
     assert_identical(here, there)
     assert there.metadata["device"] == device
     assert all(r["device"] == device for r in there.metadata["workers"])
@@ -167,7 +167,7 @@ def test_reference_estimators_on_the_cluster_are_bitwise_identical(client, corne
     n = rng.normal(size=(24, 3))
     view = rng.normal(size=(24, 3))
     camera = Camera(eye=(0.278, 0.273, -0.8), target=(0.278, 0.273, 0.0), fov_y=39.0, width=12, height=10)
-    opts = dict(spp=48, seed=4, chunk_size=300, progress=False)
+    opts = dict(spp=48, seed=4, paths=reference.PathOptions(chunk_size=300), progress=False)
     calls = {
         "irradiance": lambda s, **k: reference.irradiance(s, x, n, **opts, **k),
         "radiance": lambda s, **k: reference.radiance(s, x, view, **opts, **k),
@@ -182,6 +182,23 @@ def test_reference_estimators_on_the_cluster_are_bitwise_identical(client, corne
         assert np.array_equal(here.stderr, there.stderr), name
         assert here.rays == there.rays > 0 and here.spp == there.spp, name
         assert np.any(here.mean != 0), name
+
+
+def test_a_scene_is_scattered_once_per_client(client, cornell, monkeypatch):
+    """Later calls on the same scene reuse its scattered copy; a scene the cluster lost is sent again."""
+    x = np.array([[0.2, 0.1, 0.2], [0.3, 0.3, 0.3]])
+    n = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    first = reference.irradiance(cornell, x, n, spp=16, seed=2, progress=False, client=client)
+    sent = []
+    scatter = client.scatter
+    monkeypatch.setattr(client, "scatter", lambda data, **kw: sent.append(type(data).__name__) or scatter(data, **kw))
+    again = reference.irradiance(cornell, x, n, spp=16, seed=2, progress=False, client=client)
+    assert np.array_equal(first.mean, again.mean)
+    assert "Scene" not in sent and len(sent) == 1, sent  # only the call's own job
+    sd._SCATTERED[client][cornell.fingerprint()].release()  # as if every worker holding it had died
+    sent.clear()
+    lost = reference.irradiance(cornell, x, n, spp=16, seed=2, progress=False, client=client)
+    assert np.array_equal(first.mean, lost.mean) and sent.count("Scene") == 1, sent
 
 
 # -- the command line ------------------------------------------------------------------------
@@ -219,9 +236,9 @@ def test_cli_reference_on_a_local_cluster(cornell, tmp_path, capsys):
 
 def test_bad_cluster_arguments(cornell, grid):
     with pytest.raises(InvalidArgumentError, match="client"):
-        bake(cornell, grid, client="tcp://127.0.0.1:8786", **BAKE)
+        bake(cornell, grid, BAKE, runtime=BakeRuntime(client="tcp://127.0.0.1:8786"))
     with pytest.raises(InvalidArgumentError, match="devices"):
-        bake(cornell, grid, devices=["cpu"], **BAKE)
+        bake(cornell, grid, BAKE, runtime=BakeRuntime(devices=["cpu"]))
     with pytest.raises(InvalidArgumentError, match="client"):
         reference.irradiance(cornell, [[0.2, 0.2, 0.2]], [[0.0, 1.0, 0.0]], spp=4, client=object())
 
@@ -244,8 +261,9 @@ def test_cli_cluster_errors_are_one_line(extra, words, tmp_path, capsys, monkeyp
 
 def test_without_dask_a_cluster_asks_for_the_extra(cornell, grid, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(sd, "_dd", None)
+    monkeypatch.setitem(sys.modules, "distributed", None)  # its import now fails
     with pytest.raises(sd.DistributedUnavailableError, match=r"shprobe\[dask\]"):
-        bake(cornell, grid, client=object(), **BAKE)
+        bake(cornell, grid, BAKE, runtime=BakeRuntime(client=object()))
     rc = cli.main(["bake", "cornell_box", "--resolution", "2", "2", "2", "--rays", "16", "--no-progress",
                    "-o", str(tmp_path / "v.npz"), "--workers", "2"])
     err = capsys.readouterr().err.strip().splitlines()
@@ -257,7 +275,7 @@ def test_shprobe_imports_and_bakes_without_dask():
             "import shprobe, shprobe.distributed as sd\n"
             "from shprobe import scenes, ProbeGrid\n"
             "s = scenes.load('cornell_box')\n"
-            "v = shprobe.bake(s, ProbeGrid.fit(s, resolution=(2, 2, 2)), rays_per_probe=16)\n"
+            "v = shprobe.bake(s, ProbeGrid.fit(s, resolution=(2, 2, 2)), shprobe.BakeSettings(rays_per_probe=16))\n"
             "try:\n    sd.require()\nexcept sd.DistributedUnavailableError as e:\n    print('ok', v.probe_count, e)\n")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
@@ -280,8 +298,8 @@ def test_a_worker_killed_mid_bake_changes_nothing(client, cornell):
     """After the first brick, the process of a worker that is running a brick is killed: its bricks
     run elsewhere, the nanny restarts it, and the volume is the same bits."""
     grid = ProbeGrid.fit(cornell, resolution=(5, 5, 4))
-    opts = dict(rays_per_probe=2048, rays_per_pass=64, bounces=4, order=2, seed=11)
-    expected = bake(cornell, grid, threads=1, **opts)
+    opts = BakeSettings(rays_per_probe=2048, rays_per_pass=64, bounces=4, order=2, seed=11)
+    expected = bake(cornell, grid, opts, runtime=BakeRuntime(threads=1))
     client.wait_for_workers(2, timeout=CALL_LIMIT_S)
     pids = client.run(os.getpid)
     killed = []
@@ -293,7 +311,8 @@ def test_a_worker_killed_mid_bake_changes_nothing(client, cornell):
             os.kill(pids[victim], signal.SIGKILL)
             killed.append((victim, bool(busy)))
 
-    volume = _bounded(lambda: bake(cornell, grid, client=client, brick_size=4, progress=progress, **opts))
+    runtime = BakeRuntime(client=client, brick_size=4, progress=progress)
+    volume = _bounded(lambda: bake(cornell, grid, opts, runtime=runtime))
     assert len(killed) == 1 and killed[0][1], "the worker killed was running a brick"
     assert_identical(expected, volume)
     assert sum(r["tasks"] for r in volume.metadata["workers"]) == 25
