@@ -19,7 +19,9 @@ import sys
 import warnings
 
 from . import __version__
-from .errors import ShprobeError
+from ._io import os_error_message
+from .commands._progress import announce_compiles
+from .errors import InvalidArgumentError, ShprobeError
 
 #: Subcommand modules under shprobe.commands, in the order ``--help`` lists them.
 COMMAND_MODULES = ["sh", "scene", "bake", "fit", "reference", "render", "query", "validate", "export", "bench"]
@@ -63,10 +65,6 @@ INPUT_ARGS = {"scene": "SCENE", "volume": "VOLUME", "points": "--points", "norma
 def check_paths(args: argparse.Namespace) -> None:
     """Refuse, before any work, outputs that cannot be written or that would overwrite an
     input or another output of the same run."""
-    import os
-
-    from .errors import InvalidArgumentError
-
     def named(table):
         for attr, flag in table.items():
             value = getattr(args, attr, None)
@@ -106,8 +104,6 @@ def _on_sigterm(signum, frame):
 
 def _os_error_line(exc: OSError) -> str:
     """One line for an operating-system error: the file it names and the system's reason."""
-    from ._io import os_error_message
-
     reason = os_error_message(exc)
     if exc.filename is not None:
         where = os.fsdecode(exc.filename)
@@ -147,8 +143,6 @@ def main(argv: list[str] | None = None) -> int:
     name = f"shprobe {args.command}"
     try:
         check_paths(args)
-        from .commands._progress import announce_compiles
-
         with announce_compiles(), warnings.catch_warnings():
             warnings.showwarning = _show_warning  # every warning one line, as the commands print theirs
             rc = int(args.func(args) or 0)

@@ -67,30 +67,10 @@ from .envmap import projection_image
 from .errors import InvalidArgumentError
 from .kernels import encodings as kenc
 
-__all__ = [
-    "EncodingKind",
-    "CapOptions",
-    "EncodeOptions",
-    "Radiance",
-    "Encoding",
-    "encode",
-    "encode_coefficients",
-    "encode_sh_caps",
-    "decoder_layout",
-    "irradiance",
-    "param_count",
-    "find_clusters",
-    "moment_cap",
-    "reference_irradiance",
-    "error_summary",
-    "cap_irradiance_f64",
-    "cap_coefficients",
-    "MAX_CAPS",
-    "ERROR_NORMALS",
-    "REFERENCE_WIDTH",
-    "REFERENCE_HEIGHT",
-    "CANDIDATE_FLOOR",
-]
+__all__ = ["EncodingKind", "CapOptions", "EncodeOptions", "Radiance", "Encoding", "encode", "encode_coefficients",
+           "encode_sh_caps", "decoder_layout", "irradiance", "param_count", "find_clusters", "moment_cap",
+           "reference_irradiance", "error_summary", "cap_irradiance_f64", "cap_coefficients", "MAX_CAPS",
+           "ERROR_NORMALS", "REFERENCE_WIDTH", "REFERENCE_HEIGHT", "CANDIDATE_FLOOR"]
 
 MAX_CAPS = kenc.MAX_CAPS
 #: Normals on which errors are measured (spherical Fibonacci lattice).

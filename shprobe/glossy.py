@@ -64,6 +64,7 @@ from ._io import atomic_path
 from .errors import InvalidArgumentError
 from .kernels import dfg as kdfg
 from .kernels import transfer as ktransfer
+from .sh import eval_basis_f64
 from .sh.projection import check_order
 
 __all__ = [
@@ -412,7 +413,6 @@ def transfer_rows_f64(order: int, n_dot_v: ArrayLike, roughness: ArrayLike, *, m
     The lobe is resolved while its width, about ``2 alpha`` radians, spans several nodes: with the
     defaults, roughness >= 0.25.
     """
-    from .sh import eval_basis_f64
 
     nv = np.atleast_1d(np.asarray(n_dot_v, dtype=np.float64))
     rr = np.atleast_1d(np.asarray(roughness, dtype=np.float64))

@@ -12,10 +12,13 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 import math
 import sys
 import threading
 from typing import Callable, Iterable, Iterator, SupportsFloat, TextIO
+
+from tqdm import tqdm
 
 __all__ = ["COMPILE_MESSAGE", "announce_compiles", "number_text", "rgb_text", "percent_text"]
 
@@ -28,8 +31,6 @@ _COMPILER_ENTRY_POINTS = ("build_cpu", "build_cuda")
 
 def _warp_build_module():
     """Warp's build module (``warp._src.build``; ``warp.build`` in older releases), or None."""
-    import importlib
-
     for name in ("warp._src.build", "warp.build"):
         try:
             module = importlib.import_module(name)
@@ -62,14 +63,8 @@ def announce_compiles(stream: TextIO | None = None, *, write: Callable[[str], No
             write(message)
             return
         out = stream if stream is not None else sys.stderr
-        try:
-            from tqdm import tqdm
-
-            tqdm.write(message, file=out)  # above any progress bar on the same stream
-        except ImportError:
-            print(message, file=out, flush=True)
-        else:
-            out.flush()
+        tqdm.write(message, file=out)  # above any progress bar on the same stream
+        out.flush()
 
     def wrap(original):
         if getattr(original, "_shprobe_announces", False):  # an outer block already announces

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import argparse
 
+from shprobe.errors import InvalidArgumentError
+from shprobe.export import ApvBands, DdgiEncoding, ExportFormat, ExportOptions, TextureEncoding, export
+from shprobe.volume import ProbeVolume
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from shprobe.export import ApvBands, DdgiEncoding, ExportFormat
-
     p = subparsers.add_parser(
         "export",
         help="write a probe volume for an engine (three.js, glTF, Filament, Godot, Unity, DDGI, 3D textures)",
@@ -40,10 +42,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from shprobe.errors import InvalidArgumentError
-    from shprobe.export import ExportOptions, TextureEncoding, export
-    from shprobe.volume import ProbeVolume
-
     flags = {"point": "--at", "ddgi_irradiance_texels": "--ddgi-texels"}
     try:
         options = ExportOptions(truncate=args.truncate, point=None if args.at is None else tuple(args.at),

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from shprobe.scenes import names, resolve
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("scene", help="inspect a scene (built-in name, mesh file or manifest)")
@@ -17,8 +19,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _info(args) -> int:
-    from shprobe.scenes import resolve
-
     scene = resolve(args.scene)  # its loader's warnings print as one line each (shprobe.cli)
     print(scene.summary())
     print(f"fingerprint: {scene.fingerprint()}")
@@ -26,8 +26,6 @@ def _info(args) -> int:
 
 
 def _list(args) -> int:
-    from shprobe.scenes import names
-
     for name in names():
         print(name)
     return 0
