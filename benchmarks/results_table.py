@@ -44,7 +44,7 @@ Generated from the records `benchmarks/results-*.json` by `python -m benchmarks.
 (or `shprobe bench --table`); do not edit by hand. To add figures, run the suite with
 `--json benchmarks/results-NAME.json` (`python -m benchmarks --json ...`, or one benchmark:
 `python -m benchmarks.bench_query --json ...`) and regenerate this file;
-`tests/test_benchmarks.py` checks that it matches the records.
+`tests/test_benchmarks_results.py` checks that it matches the records.
 
 For each machine and each benchmark, the rows are the latest run that timed them. Every
 figure is the median of its repeats after an untimed warm-up (Warp compilation, BVH builds);
