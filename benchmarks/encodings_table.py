@@ -34,7 +34,7 @@ from shprobe import conventions as cv
 from shprobe import encodings as enc
 from shprobe import sh
 from shprobe._io import atomic_path
-from shprobe.commands.sh import box_downsample, brute_force_irradiance
+from shprobe.envmap import box_downsample, brute_force_irradiance
 from shprobe.imageio import read_exr, tonemap
 
 REPO = Path(__file__).resolve().parent.parent
@@ -62,7 +62,7 @@ def _summary(e, e_ref) -> dict:
 
 def references(img: np.ndarray, light: enc.Radiance, e_full: np.ndarray) -> dict:
     """The box-downsampled and the cell-moment references against the full map's convolution."""
-    box = brute_force_irradiance(box_downsample(img), NORMALS)
+    box = brute_force_irradiance(box_downsample(img, enc.REFERENCE_HEIGHT, enc.REFERENCE_WIDTH), NORMALS)
     moment = enc.reference_irradiance(light, NORMALS)
     return {"box_128x64": _summary(box, e_full), "cell_moment_128x64": _summary(moment, e_full)}
 
@@ -175,7 +175,7 @@ def measure(path: Path) -> dict:
     light = enc.Radiance.from_latlong(img)
     e_ref = enc.reference_irradiance(light, NORMALS)
     e_full = full_irradiance(img, NORMALS)
-    e_box = brute_force_irradiance(box_downsample(img), NORMALS)
+    e_box = brute_force_irradiance(box_downsample(img, enc.REFERENCE_HEIGHT, enc.REFERENCE_WIDTH), NORMALS)
     rows = {}
     for kind in enc.EncodingKind:
         encoding = enc.encode(kind, light)

@@ -18,7 +18,7 @@ import signal
 import sys
 import warnings
 
-from . import __version__
+from ._version import __version__
 from ._io import os_error_message
 from .commands._progress import announce_compiles
 from .errors import InvalidArgumentError, ShprobeError

@@ -15,8 +15,8 @@ from numpy.typing import ArrayLike
 from . import conventions as cv
 from .imageio import read_exr
 
-__all__ = ["ProceduralSky", "procedural_sky", "load_latlong", "projection_image",
-           "MIN_PROJECTION_HEIGHT", "MIN_PROJECTION_WIDTH"]
+__all__ = ["ProceduralSky", "procedural_sky", "load_latlong", "projection_image", "box_downsample",
+           "brute_force_irradiance", "MIN_PROJECTION_HEIGHT", "MIN_PROJECTION_WIDTH"]
 
 #: Smallest lat-long map projected as it is (rows, columns). SH projection sums each texel's
 #: radiance at its centre direction; on a map this coarse that point rule misses the integral over
@@ -115,3 +115,41 @@ def projection_image(image: ArrayLike) -> np.ndarray:
     if ky == 1 and kx == 1:
         return img
     return np.ascontiguousarray(np.repeat(np.repeat(img, ky, axis=0), kx, axis=1))
+
+
+def _box_weights(n_in: int, n_out: int, edges_in: np.ndarray, edges_out: np.ndarray) -> np.ndarray:
+    """``[n_out, n_in]`` overlap of output intervals with input intervals (in the edges' measure)."""
+    lo = np.maximum(edges_out[:-1, None], edges_in[None, :-1])
+    hi = np.minimum(edges_out[1:, None], edges_in[None, 1:])
+    return np.maximum(hi - lo, 0.0)
+
+
+def box_downsample(image: ArrayLike, height: int, width: int) -> np.ndarray:
+    """Box-filter a lat-long ``[H, W, C]`` image to at most ``height x width`` (float64).
+
+    Each output texel is the solid-angle-weighted mean of the input texels it covers
+    (fractional overlaps included), so ``sum L dOmega`` is preserved exactly. Images
+    already no larger are returned as they are.
+    """
+    img = np.asarray(image, dtype=np.float64)
+    h, w = img.shape[:2]
+    if h <= height and w <= width:
+        return img
+    ho, wo = min(h, height), min(w, width)
+    # columns: overlap in azimuth; rows: overlap in -cos(theta), i.e. solid angle
+    wx = _box_weights(w, wo, np.linspace(0.0, 1.0, w + 1), np.linspace(0.0, 1.0, wo + 1))
+    row_edge = lambda n: -np.cos(np.pi * np.arange(n + 1) / n)  # noqa: E731
+    wy = _box_weights(h, ho, row_edge(h), row_edge(ho))
+    rows = (wy @ img.reshape(h, -1)).reshape(ho, w, -1)  # [ho, w, C]
+    num = np.einsum("aic,bi->abc", rows, wx, optimize=True)
+    den = wy.sum(axis=1)[:, None, None] * wx.sum(axis=1)[None, :, None]
+    return num / den
+
+
+def brute_force_irradiance(image: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Float64 ``E(n) = sum_texels L max(0, n . d) dOmega`` ``[N, C]`` of a lat-long ``[H, W, C]`` image."""
+    h, w, c = image.shape
+    dirs = cv.latlong_texel_directions(h, w).reshape(-1, 3)
+    sa = np.repeat(cv.latlong_texel_solid_angles(h, w), w)
+    cos = np.maximum(normals @ dirs.T, 0.0)
+    return cos @ (image.reshape(-1, c) * sa[:, None])

@@ -65,6 +65,7 @@ from . import conventions as cv
 from . import sh
 from ._arrays import as_enum
 from ._io import atomic_path
+from ._version import __version__
 from .errors import InvalidArgumentError, VolumeFormatError
 from .adaptive import AdaptiveGrid, grid_from_dict
 from .encodings import (CapOptions, EncodeOptions, Encoding, EncodingKind, Radiance, encode_coefficients,
@@ -107,9 +108,6 @@ class ProbeState(enum.IntEnum):
 
 
 def _versions() -> dict:
-    # the package's version, read when a file is written: shprobe/__init__.py imports this module
-    from . import __version__
-
     return {"shprobe": __version__, "warp": wp.__version__}
 
 

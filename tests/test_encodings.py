@@ -17,7 +17,7 @@ import pytest
 from shprobe import conventions as cv
 from shprobe import encodings as enc
 from shprobe import sh
-from shprobe.commands.sh import box_downsample, brute_force_irradiance
+from shprobe.envmap import box_downsample, brute_force_irradiance
 from shprobe.errors import ShprobeError
 from shprobe.imageio import read_exr
 
@@ -193,7 +193,8 @@ def test_reference_places_a_sun_where_a_box_copy_does_not():
     img = cap_map(256, 512, axis, math.radians(0.6), np.array([4000.0, 3800.0, 3500.0]), np.array([0.2, 0.25, 0.3]))
     full = brute_force_irradiance(img, NORMALS)
     moment = enc.error_summary(enc.reference_irradiance(img, NORMALS), full)
-    box = enc.error_summary(brute_force_irradiance(box_downsample(img), NORMALS), full)
+    small = box_downsample(img, enc.REFERENCE_HEIGHT, enc.REFERENCE_WIDTH)
+    box = enc.error_summary(brute_force_irradiance(small, NORMALS), full)
     assert moment["mean"] < 3e-4 and moment["max"] < 5e-3
     assert box["mean"] > 3e-3 and box["max"] > 1e-2
 

@@ -11,8 +11,7 @@ import pytest
 from shprobe import cli
 from shprobe import conventions as cv
 from shprobe import encodings as enc
-from shprobe import sh
-from shprobe.commands import sh as sh_cmd
+from shprobe import envmap, sh
 from shprobe.envmap import procedural_sky
 from shprobe.imageio import read_exr, write_exr
 
@@ -121,7 +120,7 @@ def test_auto_window_reports_cutoff(capsys):
 
 def test_box_downsample_preserves_the_integral(rng):
     img = rng.random((100, 300, 3))
-    small = sh_cmd.box_downsample(img, 64, 128)
+    small = envmap.box_downsample(img, 64, 128)
     assert small.shape == (64, 128, 3)
 
     def integral(x):
@@ -131,7 +130,7 @@ def test_box_downsample_preserves_the_integral(rng):
     np.testing.assert_allclose(integral(small), integral(img), rtol=1e-12)
     # an exact 8x box of a 512x1024 map equals the solid-angle-weighted mean of each 8x8 tile
     big = rng.random((64, 128, 1))
-    tiles = sh_cmd.box_downsample(big, 8, 16)
+    tiles = envmap.box_downsample(big, 8, 16)
     sa = cv.latlong_texel_solid_angles(64, 128)[:8]
     np.testing.assert_allclose(tiles[0, 0, 0], np.sum(big[:8, :8, 0] * sa[:, None]) / (8 * sa.sum()), rtol=1e-12)
 
@@ -149,7 +148,7 @@ def test_encodings_table_json(capsys):
     assert all(r["floats_per_channel"] == r["floats"] / 3 and len(r["params"]) == r["floats"] for r in rows.values())
     img = read_exr(path).astype(np.float64)
     normals = sh.fibonacci_sphere(1000)
-    e_ref = sh_cmd.brute_force_irradiance(img, normals) @ cv.LUMINANCE_WEIGHTS
+    e_ref = envmap.brute_force_irradiance(img, normals) @ cv.LUMINANCE_WEIGHTS
     for kind, row in rows.items():
         e = enc.Encoding.from_array(kind, row["params"]).irradiance_f64(normals) @ cv.LUMINANCE_WEIGHTS
         rel = np.abs(e - e_ref) / e_ref.mean()

@@ -14,7 +14,8 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import __version__, sh
+from .. import sh
+from .._version import __version__
 from .._arrays import as_enum
 from .._io import atomic_path
 from ..adaptive import AdaptiveGrid, trilinear_weights
