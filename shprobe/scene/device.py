@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import enum
 import warnings
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import warp as wp
@@ -20,6 +20,9 @@ from .._arrays import DeviceLike, as_enum, resolve_device
 from ..errors import InvalidArgumentError
 from ..kernels import scene as kernel_scene
 from ..kernels.scene import SceneData
+
+if TYPE_CHECKING:  # the scene model imports this module for Scene.to_warp
+    from .core import Scene
 
 __all__ = ["BvhConstructor", "WarpScene", "upload_scene"]
 
@@ -193,8 +196,8 @@ def _set_sun(sun, d: SceneData) -> None:
         d.sun_bitangent = wp.vec3(0.0, 0.0, -1.0)
 
 
-def upload_scene(scene, device: DeviceLike = None, *, bvh_constructor: BvhConstructor | str = BvhConstructor.SAH,
-                 leaf_size: int | None = None) -> WarpScene:
+def upload_scene(scene: "Scene", device: DeviceLike = None, *,
+                 bvh_constructor: BvhConstructor | str = BvhConstructor.SAH, leaf_size: int | None = None) -> WarpScene:
     """Upload a :class:`shprobe.scene.Scene` to ``device``: a :class:`WarpScene`.
 
     ``bvh_constructor``: a :class:`BvhConstructor` or its name; ``leaf_size``: triangles per BVH
