@@ -14,13 +14,17 @@ user's call pays it. Each record carries
 workers), ``identical``, whether its result has the one-worker result's bits, and
 ``worker_busy``, the share of the workers' wall time spent in tasks (Dask's task stream: the
 rest is the cluster's overhead and workers waiting on the last task). The same call in this
-process on one thread is recorded beside them.
+process on one thread is recorded beside them, and, as the anchor of what the host gives two
+processes with no cluster at all, each reference case split in two halves of its points on a pool
+of one and of two plain spawned processes, timed in the same rounds (``processes, N``).
 
     python -m benchmarks.bench_distributed [--quick] [--repeats N] [--json PATH]
 """
 
 from __future__ import annotations
 
+import concurrent.futures
+import multiprocessing
 import sys
 import time
 
@@ -69,12 +73,46 @@ def _cases(quick: bool) -> list[dict]:
 
         cases.append({"benchmark": "cluster_reference", "scene": name, "query_points": point_count, "spp": spp,
                       "call": run_reference, "unit": "Mray/s", "work": lambda e: int(e.rays),
-                      "bits": lambda e: (e.mean, e.stderr)})
+                      "bits": lambda e: (e.mean, e.stderr), "halves": (name, point_count, spp)})
     return cases
 
 
+#: Per plain worker process of the anchor: the prepared scene and points of each reference case.
+_HALF_INPUTS: dict[tuple, tuple] = {}
+
+
+def _reference_half(name: str, point_count: int, spp: int, half: int) -> int:
+    """The reference at one half of a case's points, in a plain worker process (the anchor): its rays."""
+    if (name, point_count) not in _HALF_INPUTS:
+        prepared = reference.prepare(load_scene(name))
+        points, normals = workload(prepared.scene, point_count, np.random.default_rng(0))
+        _HALF_INPUTS[name, point_count] = prepared, points, normals
+    prepared, points, normals = _HALF_INPUTS[name, point_count]
+    part = slice(0, point_count // 2) if half == 0 else slice(point_count // 2, None)
+    return int(reference.irradiance(prepared, points[part], normals[part], spp=spp, seed=1, threads=1,
+                                    progress=False).rays)
+
+
+def _process_round(cases: list[dict], workers: int) -> list[tuple | None]:
+    """The anchor's round: each reference case's two halves on a new pool of ``workers`` plain
+    processes (spawned, one thread each), after an untimed pass that loads every process; per case
+    ``(seconds, rays)``, None for a case without halves."""
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        timed = []
+        for case in cases:
+            if "halves" not in case:
+                timed.append(None)
+                continue
+            list(pool.map(_reference_half, *zip(*[(*case["halves"], h % 2) for h in range(2 * workers)])))
+            t0 = time.perf_counter()
+            rays = sum(pool.map(_reference_half, *zip(*[(*case["halves"], h) for h in (0, 1)])))
+            timed.append((time.perf_counter() - t0, rays))
+        return timed
+
+
 def _record(case: dict, impl: str, workers: int, seconds: float, result) -> dict:
-    rec = {k: v for k, v in case.items() if k not in ("call", "work", "bits")}
+    rec = {k: v for k, v in case.items() if k not in ("call", "work", "bits", "halves")}
     work = case["work"](result)
     rec.update({"impl": impl, "workers": workers, "threads": workers, "seconds": seconds, "work": work,
                 "value": work / seconds / 1e6})
@@ -108,14 +146,35 @@ def _cluster_round(cases: list[dict], workers: int) -> list[tuple]:
         return timed
 
 
+def _anchor_records(cases: list[dict], plain: dict[int, list]) -> list[dict]:
+    """Records of the anchor: the reference's halves on plain processes, ``ratio_vs_one_worker``
+    against one process doing both (what the host gives two processes, with no cluster)."""
+    records = []
+    for k, case in enumerate(cases):
+        if "halves" not in case:
+            continue
+        base = None
+        for workers, rounds in plain.items():
+            seconds = float(np.median([r[k][0] for r in rounds]))
+            base = seconds if base is None else base
+            rec = {key: v for key, v in case.items() if key not in ("call", "work", "bits", "halves")}
+            rays = rounds[-1][k][1]
+            rec.update({"impl": f"processes, {workers}", "workers": workers, "threads": workers, "seconds": seconds,
+                        "work": rays, "value": rays / seconds / 1e6, "ratio_vs_one_worker": base / seconds})
+            records.append(rec)
+    return records
+
+
 def _on_clusters(cases: list[dict], worker_counts, repeats: int) -> list[dict]:
     """The cluster records: ``repeats`` rounds, each timing every worker count in turn on a cluster
     of its own (one client at a time), so that a drift in the machine's speed slows them alike."""
     runs = {w: [] for w in worker_counts}
+    plain = {w: [] for w in worker_counts}
     for _ in range(repeats):
         for workers in worker_counts:
             runs[workers].append(_cluster_round(cases, workers))
-    records = []
+            plain[workers].append(_process_round(cases, workers))
+    records = _anchor_records(cases, plain)
     for k, case in enumerate(cases):
         base_seconds = base = None
         for workers, rounds in runs.items():

@@ -114,8 +114,12 @@ def check_client(client: Client) -> Client:
 #: :func:`local_cluster`'s workers keep glibc's default.
 _NANNY_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 #: What :func:`local_cluster`'s workers start with: glibc's own trim threshold (None: not set at all),
-#: and no statistical profiler, which samples every task thread's stack every 10 ms.
-_LOCAL_CONFIG = {_NANNY_TRIM: None, "distributed.worker.profile.enabled": False}
+#: no statistical profiler (it samples every task thread's stack every 10 ms), and the event loop's
+#: latency tick and the memory and system monitors at a second or more instead of 20, 100 and 500 ms:
+#: on a machine with one core per worker, whatever a worker does beside its task is taken from a task.
+_LOCAL_CONFIG = {_NANNY_TRIM: None, "distributed.worker.profile.enabled": False,
+                 "distributed.admin.tick.interval": "1s", "distributed.worker.memory.monitor-interval": "1s",
+                 "distributed.admin.system-monitor.interval": "2s"}
 
 
 def local_cluster(workers: int, *, threads: int | None = None, quiet: bool = True) -> Any:
