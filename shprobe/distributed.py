@@ -41,7 +41,6 @@ import re
 import threading
 import time
 import uuid
-import weakref
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -307,14 +306,18 @@ def _run_task(scene, job: _Job, *args) -> tuple[Any, dict]:
 # the client side
 
 
-#: Per client: the scenes scattered to its workers, by fingerprint (most recently used last).
-_SCATTERED: "weakref.WeakKeyDictionary[Any, OrderedDict[str, Any]]" = weakref.WeakKeyDictionary()
+#: Per client: the scenes scattered to its workers, by fingerprint (most recently used last). Not a
+#: weak mapping: each future holds its client, so a weak key would never die; closed clients are
+#: dropped instead.
+_SCATTERED: dict[Any, OrderedDict[str, Any]] = {}
 
 
 def _scattered_scene(client: Client, scene: Any, fingerprint: str) -> Any:
     """The future of ``scene`` on every worker of ``client``'s cluster, scattered once per scene and kept
     for later calls (the last :data:`CACHED_SCENES`), so a call sends only what it does not share with
     the last ones. A future the cluster lost (every worker holding it died) is scattered again."""
+    for closed in [c for c in _SCATTERED if c.status in ("closing", "closed")]:
+        del _SCATTERED[closed]
     scenes = _SCATTERED.setdefault(client, OrderedDict())
     future = scenes.get(fingerprint)
     if future is None or future.status != "finished":

@@ -201,6 +201,16 @@ def test_a_scene_is_scattered_once_per_client(client, cornell, monkeypatch):
     assert np.array_equal(first.mean, lost.mean) and sent.count("Scene") == 1, sent
 
 
+def test_a_closed_clients_scenes_are_let_go(client, cornell):
+    x, n = np.array([[0.2, 0.1, 0.2]]), np.array([[0.0, 1.0, 0.0]])
+    other = dd.Client(client.scheduler.address)
+    reference.irradiance(cornell, x, n, spp=8, progress=False, client=other)
+    assert other in sd._SCATTERED
+    other.close()
+    reference.irradiance(cornell, x, n, spp=8, progress=False, client=client)
+    assert other not in sd._SCATTERED and client in sd._SCATTERED
+
+
 # -- the command line ------------------------------------------------------------------------
 
 

@@ -145,20 +145,14 @@ def _attribution(ctx: StudyContext, irr: IrradianceStudy, stages: _Stages,
 def _optional_studies(ctx: StudyContext, stages: _Stages) -> tuple[dict, dict]:
     """The studies a failure of which is reported rather than raised: ``(result fields, render arrays)``."""
     s = ctx.settings
-    out: dict = dict.fromkeys(("glossy", "convergence", "encodings", "storage", "images"))
+    studies = {"glossy": glossy_study, "convergence": convergence_study, "encodings": encoding_study,
+               "storage": storage_study}
+    out: dict = dict.fromkeys((*studies, "images"))
     renders: dict = {}
-    if s.glossy:
-        with stages.attempt("glossy"):
-            out["glossy"] = glossy_study(ctx)
-    if s.convergence:
-        with stages.attempt("convergence"):
-            out["convergence"] = convergence_study(ctx)
-    if s.encodings:
-        with stages.attempt("encodings"):
-            out["encodings"] = encoding_study(ctx)
-    if s.storage:
-        with stages.attempt("storage"):
-            out["storage"] = storage_study(ctx)
+    for name, study in studies.items():
+        if getattr(s, name):
+            with stages.attempt(name):
+                out[name] = study(ctx)
     if s.images:
         with stages.attempt("images"):
             out["images"], renders = image_study(ctx)
