@@ -17,12 +17,14 @@ roughness 0.984 and 1). Each thread integrates one node with ``sample_count`` po
 ``(q, u2)`` of the rank-1 lattice ``((k + 0.5) / S, frac(k / phi))`` (phi the golden
 ratio). The sampling variable is ``1 - u1 = q^2`` (weight ``2 q``): the estimator's weight
 grows like ``1 / (n.h)`` in GGX's tail (``u1 -> 1``), an integrable singularity that this
-substitution removes, so the lattice converges quickly even at grazing ``n.v``.
+substitution removes, so the lattice converges quickly even at grazing ``n.v``. Samples and
+sums are float64 (:mod:`shprobe.kernels.brdf` says why), so the CPU and CUDA tables agree to
+float32 rounding.
 """
 
 import warp as wp
 
-from .brdf import ggx_half_from_tail, schlick_weight, smith_g2, smith_g2_over_n_l
+from .brdf import ONE, ZERO, ggx_half_from_tail, schlick_weight, smith_g2, smith_g2_over_n_l
 
 wp.set_module_options({"enable_backward": False})
 
@@ -32,47 +34,47 @@ MIN_N_DOT_V = wp.constant(1.0e-4)
 
 
 @wp.func
-def lattice_point(s: int, count: int) -> wp.vec2:
-    u1 = (float(s) + 0.5) / float(count)
+def lattice_point(s: int, count: int) -> wp.vec2d:
+    q = (wp.float64(s) + wp.float64(0.5)) / wp.float64(count)
     x = wp.float64(s) * INV_GOLDEN
-    u2 = float(x - wp.floor(x))
-    return wp.vec2(u1, u2)
+    return wp.vec2d(q, x - wp.floor(x))
 
 
 @wp.func
-def reflection_sample(alpha: float, v: wp.vec3, n_v: float, s: int, count: int, include_cosine: int):
-    """Lattice sample ``s`` of ``count``: ``(l, g, fc)`` with ``E[(1 - fc) g] = A``, ``E[fc g] = B``.
+def reflection_sample(alpha: wp.float64, v: wp.vec3d, n_v: wp.float64, s: int, count: int, include_cosine: int):
+    """Lattice sample ``s`` of ``count`` (float64): ``(l, g, fc)`` with ``E[(1 - fc) g] = A``, ``E[fc g] = B``.
 
     ``l`` the reflected direction (``n = +z``), ``g`` the estimator's weight (0 when ``l`` or
     ``h`` falls below the surface) and ``fc`` Schlick's ``(1 - v.h)^5``.
     """
     u = lattice_point(s, count)
-    h = ggx_half_from_tail(alpha, u[0] * u[0], u[1])
+    q = u[0]
+    h = ggx_half_from_tail(alpha, q * q, (ONE - q) * (ONE + q), u[1])
     v_h = wp.dot(v, h)
-    l = h * (2.0 * v_h) - v
+    l = h * (wp.float64(2.0) * v_h) - v
     n_l = l[2]
     n_h = h[2]
-    g = float(0.0)
-    if n_l > 0.0 and v_h > 0.0 and n_h > 0.0:
+    g = ZERO
+    if n_l > ZERO and v_h > ZERO and n_h > ZERO:
         # without the cosine, G2 / n.l is formed directly: dividing a clamped G2 by a tiny n.l
-        # blew single grazing samples up (and CPU and CUDA rounding picked different ones)
+        # blows single grazing samples up
         g_term = smith_g2(alpha, n_v, n_l)
         if include_cosine == 0:
             g_term = smith_g2_over_n_l(alpha, n_v, n_l)
-        g = g_term * v_h / (n_h * n_v) * (2.0 * u[0])
+        g = g_term * v_h / (n_h * n_v) * (wp.float64(2.0) * q)
     return l, g, schlick_weight(v_h)
 
 
 @wp.func
 def table_cell(cell: int, size: int):
-    """``(n.v, roughness, v)`` at node ``cell`` of a ``[size, size]`` table: ``(i, j) / (size - 1)``, with
-    ``n.v`` at least :data:`MIN_N_DOT_V`."""
+    """``(n.v, alpha, v)`` (float64) at node ``cell`` of a ``[size, size]`` table: ``n.v = i / (size - 1)``
+    (at least :data:`MIN_N_DOT_V`), roughness ``j / (size - 1)``, ``alpha = roughness^2``."""
     i = cell // size
     j = cell - i * size
-    n_v = wp.max(float(i) / float(size - 1), MIN_N_DOT_V)
-    rough = float(j) / float(size - 1)
-    v = wp.vec3(wp.sqrt(wp.max(0.0, 1.0 - n_v * n_v)), 0.0, n_v)
-    return n_v, rough, v
+    n_v = wp.max(wp.float64(i) / wp.float64(size - 1), wp.float64(MIN_N_DOT_V))
+    rough = wp.float64(j) / wp.float64(size - 1)
+    v = wp.vec3d(wp.sqrt(wp.max(ZERO, ONE - n_v * n_v)), ZERO, n_v)
+    return n_v, rough * rough, v
 
 
 @wp.func
@@ -96,15 +98,13 @@ def dfg_kernel(
 ):
     """``table[i, j] = (A, B)`` at ``n.v = i / (size - 1)``, roughness ``j / (size - 1)``."""
     cell = base + wp.tid()
-    n_v, rough, v = table_cell(cell, size)
-    alpha = rough * rough
-    # float64 sums: near the mirror limit A + B is 1 - O(alpha), below float32's resolution of 8192 terms
-    a = wp.float64(0.0)
-    b = wp.float64(0.0)
+    n_v, alpha, v = table_cell(cell, size)
+    a = ZERO
+    b = ZERO
     for s in range(sample_count):
         l, g, fc = reflection_sample(alpha, v, n_v, s, sample_count, include_cosine)
-        a += wp.float64((1.0 - fc) * g)
-        b += wp.float64(fc * g)
+        a += (ONE - fc) * g
+        b += fc * g
     count = wp.float64(sample_count)
     i = cell // size
     table[i, cell - i * size] = wp.vec2(float(a / count), float(b / count))

@@ -47,16 +47,15 @@ def transfer_table_kernel(order: int):
 
     def transfer(base: int, size: int, sample_count: int, count: int, table: wp.array4d(dtype=float)):
         cell = base + wp.tid()
-        n_v, rough, v = table_cell(cell, size)
-        alpha = rough * rough
+        n_v, alpha, v = table_cell(cell, size)
         t1 = vec64_t()
         t2 = vec64_t()
         for s in range(sample_count):
             l, g, fc = reflection_sample(alpha, v, n_v, s, sample_count, 1)
-            if g > 0.0:
-                y = basis(l)
-                w1 = wp.float64((1.0 - fc) * g)
-                w2 = wp.float64(fc * g)
+            if g > wp.float64(0.0):
+                y = basis(wp.vec3(l))
+                w1 = (wp.float64(1.0) - fc) * g
+                w2 = fc * g
                 for k in range(count):
                     yk = wp.float64(y[k])
                     t1[k] += w1 * yk

@@ -20,8 +20,9 @@ from shprobe.shade import (
     prefilter_f64,
 )
 
-# cells spread over the table, grazing and rough corners included
-CELLS = [(0, 0), (0, 9), (0, 31), (2, 4), (5, 20), (10, 1), (14, 14), (19, 27), (25, 8), (31, 0), (31, 17), (31, 31)]
+# cells spread over the table, grazing and rough corners included; (0, 1) and (0, 2) are grazing
+# near-mirror cells where float32 sampling was 0.2% off
+CELLS = [(0, 0), (0, 1), (0, 2), (0, 9), (0, 31), (2, 4), (5, 20), (10, 1), (14, 14), (19, 27), (25, 8), (31, 0), (31, 17), (31, 31)]
 
 
 def _cells():
@@ -219,10 +220,7 @@ def test_dfg_cpu_and_cuda_agree():
 
     if not _cuda_available():
         pytest.skip("no CUDA device")
-    np.testing.assert_allclose(dfg_table(device="cuda"), dfg_table(device="cpu"), rtol=1e-5, atol=1e-6)
-    # Without the cosine the integrand jumps from about 2 / alpha to 0 at the horizon, so a lattice
-    # point on n.l = 0 can fall on either side under CUDA's FMA rounding: one sample's weight / count.
-    # 1e-3 relative is still ten times tighter than this table's agreement with float64 (test above).
-    model = GlossyModel.COSINE_PREFILTER
-    np.testing.assert_allclose(dfg_table(model=model, device="cuda"), dfg_table(model=model, device="cpu"),
-                               rtol=1e-3, atol=1e-6)
+    # float64 sampling: only the final float32 rounding (and FMA contraction far below it) differs
+    for model in (GlossyModel.SPLIT_SUM, GlossyModel.COSINE_PREFILTER):
+        np.testing.assert_allclose(dfg_table(model=model, device="cuda"), dfg_table(model=model, device="cpu"),
+                                   rtol=1e-5, atol=1e-6)

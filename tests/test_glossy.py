@@ -45,6 +45,17 @@ def test_transfer_sample_count_is_sufficient():
     assert np.abs(base - fine).max() <= 1e-3 * np.abs(fine).max()
 
 
+@pytest.mark.cuda
+def test_transfer_table_cpu_and_cuda_agree():
+    from conftest import _cuda_available
+
+    if not _cuda_available():
+        pytest.skip("no CUDA device")
+    # float64 sampling: only the final float32 rounding (and FMA contraction far below it) differs
+    np.testing.assert_allclose(transfer_table(2, device="cuda"), transfer_table(2, device="cpu"),
+                               rtol=1e-5, atol=1e-6)
+
+
 def test_transfer_structure_and_dfg_consistency():
     """m < 0 rows vanish (the lobe is even in y); the DC row is the DFG table's (A, B) times Y_00."""
     table = transfer_table(2)
