@@ -9,14 +9,15 @@ cluster warms every worker (its first task loads Warp's kernels and builds the s
 which it keeps), then one call is timed. The worker counts take turns, a new cluster each round
 (one worker, two workers, one worker, ...), so that a machine whose speed drifts over the
 minutes slows both alike; each figure is the median of ``--repeats`` rounds' wall time, as a
-user's call pays it. Each record carries
-``ratio_vs_one_worker``, the one-worker seconds over its own (the speed-up: 2 is perfect on two
-workers), ``identical``, whether its result has the one-worker result's bits, and
-``worker_busy``, the share of the workers' wall time spent in tasks (Dask's task stream: the
-rest is the cluster's overhead and workers waiting on the last task). The same call in this
-process on one thread is recorded beside them, and, as the anchor of what the host gives two
-processes with no cluster at all, each reference case split in two halves of its points on a pool
-of one and of two plain spawned processes, timed in the same rounds (``processes, N``).
+user's call pays it. Each record carries ``ratio_vs_one_worker``, the one-worker seconds over
+its own (the speed-up: 2 is perfect on two workers), ``round_ratios``, each round's own
+speed-up (their spread is the host's noise), ``identical``, whether its result has the
+one-worker result's bits, and ``worker_busy``, the share of the workers' wall time spent in
+tasks (Dask's task stream: the rest is the cluster's overhead and workers waiting on the last
+task). The same call in this process on one thread is recorded beside them, and, as the
+anchor of what the host gives two processes with no cluster at all, each reference case split
+in two halves of its points on a pool of one and of two plain spawned processes, timed in the
+same rounds (``processes, N``).
 
     python -m benchmarks.bench_distributed [--quick] [--repeats N] [--json PATH]
 """
@@ -32,7 +33,7 @@ import numpy as np
 
 from shprobe import reference
 from shprobe.bake import BakeRuntime, BakeSettings, bake
-from shprobe.distributed import DistributedUnavailableError, local_cluster, require
+from shprobe.distributed import DistributedUnavailableError, connect, require
 
 from ._common import load_scene, median_time, standalone_main
 from .bench_reference import workload
@@ -136,9 +137,7 @@ def _timed_call(case: dict, client, workers: int) -> tuple[float, object, float]
 def _cluster_round(cases: list[dict], workers: int) -> list[tuple]:
     """One round on a new cluster of ``workers``: per case an untimed call that warms every worker,
     then one timed call (:func:`_timed_call`)."""
-    import distributed
-
-    with local_cluster(workers, threads=1) as cluster, distributed.Client(cluster) as client:
+    with connect(workers=workers, threads=1) as client:
         timed = []
         for case in cases:
             case["call"](client)
@@ -160,9 +159,17 @@ def _anchor_records(cases: list[dict], plain: dict[int, list]) -> list[dict]:
             rec = {key: v for key, v in case.items() if key not in ("call", "work", "bits", "halves")}
             rays = rounds[-1][k][1]
             rec.update({"impl": f"processes, {workers}", "workers": workers, "threads": workers, "seconds": seconds,
-                        "work": rays, "value": rays / seconds / 1e6, "ratio_vs_one_worker": base / seconds})
+                        "work": rays, "value": rays / seconds / 1e6, "ratio_vs_one_worker": base / seconds,
+                        "round_ratios": _round_ratios([r[k][0] for r in next(iter(plain.values()))],
+                                                      [r[k][0] for r in rounds])})
             records.append(rec)
     return records
+
+
+def _round_ratios(base: list[float], seconds: list[float]) -> list[float]:
+    """Each round's own speed-up (its one-worker seconds over its seconds), in round order: their
+    spread is the host's noise, which the medians of the records smooth."""
+    return [round(b / s, 4) for b, s in zip(base, seconds)]
 
 
 def _on_clusters(cases: list[dict], worker_counts, repeats: int) -> list[dict]:
@@ -186,6 +193,7 @@ def _on_clusters(cases: list[dict], worker_counts, repeats: int) -> list[dict]:
             rec = _record(case, f"dask, {workers} worker{'s' if workers > 1 else ''}", workers, seconds, result)
             rec["identical"] = all(np.array_equal(a, b) for a, b in zip(case["bits"](result), case["bits"](base)))
             rec["ratio_vs_one_worker"] = base_seconds / seconds
+            rec["round_ratios"] = _round_ratios([r[k][0] for r in next(iter(runs.values()))], [t[0] for t in timed])
             rec["worker_busy"] = float(np.median([t[2] for t in timed]))
             records.append(rec)
     return records
@@ -194,7 +202,8 @@ def _on_clusters(cases: list[dict], worker_counts, repeats: int) -> list[dict]:
 def run(*, quick: bool = False, device: str = "cpu", threads=None, repeats: int | None = None,
         worker_counts=WORKER_COUNTS) -> list[dict]:
     """Records ``{"benchmark": "cluster_bake" | "cluster_reference", "scene", "impl", "workers",
-    "threads", "seconds", "value", "unit", "ratio_vs_one_worker", "identical", "worker_busy", ...}``.
+    "threads", "seconds", "value", "unit", "ratio_vs_one_worker", "round_ratios", "identical", "worker_busy",
+    ...}``.
 
     CPU workers only (``device`` is ignored: one GPU per worker needs as many GPUs); without
     ``dask.distributed`` installed there are no records.

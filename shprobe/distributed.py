@@ -162,9 +162,23 @@ def connect(*, workers: int | None = None, scheduler: str | None = None,
     try:
         yield client
     finally:
+        if cluster is not None:
+            _quiet_workers(client)
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _quiet_workers(client: Client) -> None:
+    """Before a local cluster of ours shuts down: its workers log nothing more. A worker's heartbeat
+    that meets the closing scheduler logs a traceback (dask/distributed#7105), and nothing a worker
+    says now is news to the caller."""
+    with contextlib.suppress(Exception):
+        client.run(_silence_dask_log)
+
+
+def _silence_dask_log() -> None:
+    logging.getLogger("distributed").setLevel(logging.CRITICAL + 1)
 
 
 def _positive_int(name: str, value) -> int:
