@@ -5,9 +5,10 @@ the normal along +z unless a function says otherwise.
 
 The functions that serve the precomputed tables (:mod:`shprobe.kernels.dfg`,
 :mod:`shprobe.kernels.transfer`) work in float64: near the mirror ``sin^2(theta_h)`` is
-``alpha^2 (1 - t)``, far below float32's resolution of ``cos^2``, and at grazing views the
-reflected ``n.l`` is a difference of nearly equal terms; in float32 both were decided by
-rounding, so CPU and CUDA (which fuses multiply-adds) built tables 0.5% apart.
+``alpha^2 (1 - t) / d`` (below), a few ulps of ``cos^2`` in float32 and below them as ``t -> 1``,
+and at grazing views the reflected ``n.l`` is a difference of nearly equal terms. In float32
+both would be decided by rounding, and by whether the compiler fuses multiply-adds, so CPU
+and CUDA tables would differ (docs/accuracy.md).
 
 * ``smith_lambda(alpha, cos_t)``: ``(-1 + sqrt(1 + alpha^2 tan^2))/2``;
 * ``smith_g2(alpha, n_v, n_l)`` (and ``smith_g2_over_n_l``, stable at grazing ``l``): the height-correlated

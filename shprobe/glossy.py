@@ -102,7 +102,7 @@ LOBE_ROWS = 256
 TRANSFER_SIZE = 32
 #: Lattice samples per transfer node.
 TRANSFER_SAMPLES = 16384
-_CACHE_VERSION = 4  # 4: tables on nodes i / (size - 1) with both ends
+_CACHE_VERSION = 5  # 5: float64 sampling; 4: tables on nodes i / (size - 1) with both ends
 
 
 class GlossyModel(str, enum.Enum):

@@ -20,8 +20,8 @@ from shprobe.shade import (
     prefilter_f64,
 )
 
-# cells spread over the table, grazing and rough corners included; (0, 1) and (0, 2) are grazing
-# near-mirror cells where float32 sampling was 0.2% off
+# cells spread over the table, grazing and rough corners included; (0, 1) and (0, 2): grazing
+# near-mirror cells, where float32 sampling would be 0.2% off
 CELLS = [(0, 0), (0, 1), (0, 2), (0, 9), (0, 31), (2, 4), (5, 20), (10, 1), (14, 14), (19, 27), (25, 8), (31, 0), (31, 17), (31, 31)]
 
 
