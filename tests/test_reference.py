@@ -640,3 +640,15 @@ def test_names_of_the_former_module_stay_importable():
     assert _chunks_on_worker is task  # the cluster task, pickled by its module's name
     assert (DEFAULT_CHUNK_SIZE, DEFAULT_MAX_DEPTH, MAX_SH_ORDER, OFFSET_SCALE) == (1 << 17, 64, 8, 1e-4)
     assert all(callable(f) for f in (Estimate, PreparedScene, Strategy, prepare))
+
+
+def test_a_prepared_scene_hashes_its_scene_once(monkeypatch):
+    """What a cluster call keys the scene by: the scene's fingerprint, taken once per prepared scene."""
+    scene = builtin("cornell_box")
+    if scene is None:
+        pytest.skip("no built-in scene cornell_box")
+    prepared = reference.prepare(scene)
+    expected = scene.fingerprint()
+    assert prepared.fingerprint() == expected
+    monkeypatch.setattr(Scene, "fingerprint", lambda self: pytest.fail("the scene was hashed again"))
+    assert prepared.fingerprint() == expected

@@ -159,5 +159,5 @@ def _estimate_on_cluster(client, scene: Scene | PreparedScene, job: _ChunkJob, n
             state["next"] += 1
         bar.update(job.run.chunk_paths(job.total, *batches[i]))
 
-    run_tasks(client, source, source.fingerprint(), _chunks_on_worker, job, batches, on_result, devices=["cpu"])
+    run_tasks(client, source, scene.fingerprint(), _chunks_on_worker, job, batches, on_result, devices=["cpu"])
     return state["rays"]

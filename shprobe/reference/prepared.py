@@ -47,6 +47,14 @@ class PreparedScene:
         self.sun = scene.sun
         if self.sun is not None:
             self._prepare_sun(self.sun)
+        self._fingerprint: str | None = None
+
+    def fingerprint(self) -> str:
+        """The scene's :meth:`~shprobe.scene.Scene.fingerprint`, hashed once: a prepared scene is a
+        snapshot of the scene as its BVH was built (hashing a sky's texels costs tens of ms a call)."""
+        if self._fingerprint is None:
+            self._fingerprint = self.scene.fingerprint()
+        return self._fingerprint
 
     def _prepare_mesh(self, scene: Scene, pos: np.ndarray, idx: np.ndarray) -> None:
         """The triangles' normals and materials, the Embree BVH and the emitters of ``pos [V, 3]``, ``idx [T, 3]``."""
