@@ -305,7 +305,6 @@ def test_volume_file_round_trip_query(tmp_path, rng):
     (dict(normals=np.ones((5, 3))), "normals"),
     (dict(normals=np.full((4, 3), np.inf)), "normals"),
     (dict(view_dirs=np.zeros((4, 3))), "view_dirs"),
-    (dict(normal_bias=float("nan")), "normal_bias"),
     (dict(chunk_size=0), "chunk_size"),
     (dict(volume=42), "volume"),
 ])
@@ -316,6 +315,17 @@ def test_bad_input_names_the_argument(rng, kwargs, name):
     with pytest.raises(InvalidArgumentError) as info:
         query.irradiance(volume, points, normals, **args)
     assert info.value.argument == name
+
+
+def test_bad_blend_options_name_the_field(rng):
+    """The options are checked where they are made; the deprecated keyword is checked as well."""
+    with pytest.raises(InvalidArgumentError) as info:
+        BlendOptions(normal_bias=float("nan"))
+    assert info.value.argument == "normal_bias"
+    vol = random_volume(rng)
+    with pytest.raises(InvalidArgumentError) as info, pytest.warns(DeprecationWarning, match="normal_bias"):
+        query.irradiance(vol, np.zeros((4, 3)), np.ones((4, 3)), normal_bias=float("nan"))
+    assert info.value.argument == "normal_bias"
 
 
 def test_bad_volume_files(tmp_path, rng):
