@@ -22,6 +22,7 @@ import functools
 
 import warp as wp
 
+from .brdf import ONE, ZERO
 from .dfg import reflection_sample, table_cell, table_position
 from .sh import sh_basis_func, sh_vector_type
 
@@ -52,9 +53,9 @@ def transfer_table_kernel(order: int):
         t2 = vec64_t()
         for s in range(sample_count):
             l, g, fc = reflection_sample(alpha, v, n_v, s, sample_count, 1)
-            if g > wp.float64(0.0):
+            if g > ZERO:
                 y = basis(wp.vec3(l))
-                w1 = (wp.float64(1.0) - fc) * g
+                w1 = (ONE - fc) * g
                 w2 = fc * g
                 for k in range(count):
                     yk = wp.float64(y[k])
